@@ -40,7 +40,12 @@ class Command:
 
 
 class Controller:
-    """The compiled controller: ``solve(theta)`` and ``step(...)`` on numpy arrays."""
+    """The compiled controller: ``solve(theta)`` and ``step(...)`` on numpy arrays.
+
+    Arguments and results are float arrays in SI units for every real type: a fixed-point
+    build's values are converted at the boundary with the formats of ``report["api_q"]``
+    (round to nearest, saturated to +-(2^31 - 1); NaN becomes 0).
+    """
 
     def __init__(self, lib: Any, ffi: Any, report: dict[str, Any], directory: Path) -> None:
         self._lib, self._ffi, self.report, self.directory = lib, ffi, report, directory
@@ -50,10 +55,25 @@ class Controller:
         self._real = f"{name}_real_t"
         self.n_theta, self.n_z = int(report["n_theta"]), int(report["n_z"])
         self.n_ref = self.n_theta - 4
-        self.dtype = np.float32 if report["real"] == "float32" else np.float64
+        self.real = str(report["real"])
+        self.dtype = {"float32": np.float32, "float64": np.float64}.get(self.real, np.int32)
+        self.api_q: dict[str, int] = dict(report.get("api_q", {}))
 
-    def _array(self, values: Any, size: int, what: str) -> Any:
-        arr = np.ascontiguousarray(values, dtype=self.dtype).reshape(-1)
+    def to_c(self, values: Any, quantity: str) -> FloatArray:
+        """Return values as the C type holds them (fixed point: round(x 2^q), saturated)."""
+        arr = np.asarray(values, dtype=float).reshape(-1)
+        if self.real != "fixed":
+            return arr.astype(self.dtype)
+        scaled = np.nan_to_num(arr * 2.0 ** self.api_q[quantity], nan=0.0)
+        return np.clip(np.round(scaled), -(2**31 - 1), 2**31 - 1).astype(np.int64)
+
+    def from_c(self, values: Any, quantity: str) -> FloatArray:
+        """Return C values in SI units as float64."""
+        arr = np.array(list(values), dtype=float)
+        return arr * 2.0 ** -self.api_q[quantity] if self.real == "fixed" else arr
+
+    def _array(self, values: Any, size: int, what: str, quantity: str) -> Any:
+        arr = self.to_c(values, quantity)
         if arr.size != size:
             raise BuildError(f"{what} must have {size} values, got {arr.size}")
         return self._ffi.new(f"{self._real}[{size}]", arr.tolist())
@@ -61,18 +81,23 @@ class Controller:
     def solve(self, theta: Any) -> tuple[int, FloatArray]:
         """Return (status, z) from ``<name>_solve``."""
         z = self._ffi.new(f"{self._real}[{self.n_z}]")
-        status = self._solve(self._array(theta, self.n_theta, "theta"), z)
-        return int(status), np.array(list(z), dtype=float)
+        status = self._solve(self._array(theta, self.n_theta, "theta", "theta"), z)
+        return int(status), self.from_c(z, "z")
 
     def step(self, position: Any, velocity: Any, yaw: float, reference: Any) -> Command:
         """Return the `Command` from ``<name>_step``."""
         command = self._ffi.new(f"{self.report['name']}_command_t *")
-        status = self._step(self._array(position, 2, "position"),
-                            self._array(velocity, 2, "velocity"), float(yaw),
-                            self._array(reference, self.n_ref, "reference"), command)
-        return Command(status=int(status), accel=np.array(list(command.accel), dtype=float),
-                       roll=float(command.roll), pitch=float(command.pitch),
-                       thrust=float(command.thrust))
+        yaw_c = self.to_c([yaw], "yaw")[0]
+        status = self._step(self._array(position, 2, "position", "position"),
+                            self._array(velocity, 2, "velocity", "velocity"),
+                            float(yaw_c) if self.real != "fixed" else int(yaw_c),
+                            self._array(reference, self.n_ref, "reference", "reference"),
+                            command)
+        accel = self.from_c(command.accel, "accel")
+        roll, pitch, thrust = (self.from_c([getattr(command, f)], f)[0]
+                               for f in ("roll", "pitch", "thrust"))
+        return Command(status=int(status), accel=accel, roll=float(roll), pitch=float(pitch),
+                       thrust=float(thrust))
 
 
 def load(directory: str | Path, *, extra_cflags: list[str] | None = None) -> Controller:

@@ -92,7 +92,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     spec, solution = _solve(args)
     print(solution.summary())
     tree = build_tree(solution, spec)
-    files = render_files(tree, spec)
+    files = render_files(tree, spec, solution)
     target = write_directory(files, args.output, force=args.force)
     info = json.loads(files["report.json"])
     print(f"tree: {info['nodes']} nodes, {info['planes']} planes, {info['laws']} laws, "
@@ -114,7 +114,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     tree = build_tree(solution, spec)
     staging = staging_directory(target)
     try:
-        controller_dir = write_directory(render_files(tree, spec), staging / "controller")
+        controller_dir = write_directory(render_files(tree, spec, solution),
+                                         staging / "controller")
         _progress(f"compiling {controller_dir.name}/ and flying {scenario.duration_s:g} s at "
                   f"{spec.codegen.rate_hz:g} Hz")
         log = fly(spec, scenario, load(controller_dir), tree, plant=args.plant)

@@ -20,18 +20,19 @@ from typing import Any
 
 import numpy as np
 
-from empc_gen import __version__
+from empc_gen import __version__, fixed
 from empc_gen.errors import BuildError
+from empc_gen.solve import Solution
 from empc_gen.spec import Spec
 from empc_gen.templating import render
 from empc_gen.tree import SearchTree, dumps
 
-C_TYPES = {"float32": "float", "float64": "double"}
+C_TYPES = {"float32": "float", "float64": "double", "fixed": "int32_t"}
 LIBM = {
     "float32": {"sqrt": "sqrtf", "sin": "sinf", "cos": "cosf", "asin": "asinf", "atan": "atanf"},
     "float64": {"sqrt": "sqrt", "sin": "sin", "cos": "cos", "asin": "asin", "atan": "atan"},
 }
-STORE_BYTES = {"float32": 4, "float64": 8}
+STORE_BYTES = {"float32": 4, "float64": 8, "fixed": 4}
 
 
 def c_real(value: float, real: str) -> str:
@@ -166,7 +167,7 @@ def _uniform_box(tree: SearchTree) -> float | None:
 
 
 def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
-    """Sizes and worst-case work of the generated controller."""
+    """Sizes and worst-case work of the generated controller (fixed point: see `fixed`)."""
     real = spec.codegen.real
     store = STORE_BYTES[real]
     n_blocks = len(tree.blocks)
@@ -182,6 +183,9 @@ def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
                        + n_maps * (lay.n_rho + lay.n_block_out) * lay.n_block_theta * store),
         "accel_bounds": 4 * store,
     }
+    if real == "fixed":  # anchors, output formats, CORDIC arctangents
+        table_bytes["fixed_point"] = (tree.n_theta + lay.n_block_out
+                                      + 4 * fixed.CORDIC_ITERATIONS)
     per_block = (lay.n_rho * lay.n_block_theta + lay.depth * lay.n_rho
                  + lay.n_block_out * (lay.n_rho + lay.n_block_theta))
     solve_macs = len(tree.d) * tree.n_theta + n_blocks * per_block
@@ -196,21 +200,31 @@ def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
         "depth": lay.depth, "blocks": n_blocks, "tables": len(tree.tables),
         "table_bytes": table_bytes, "table_bytes_total": sum(table_bytes.values()),
         "worst_case_multiply_adds": {"solve": solve_macs, "step": step_macs},
-        "step_libm_calls": ["sin", "cos", "sqrt", "asin", "atan"],  # gcc may fuse sincos
+        "step_libm_calls": ([] if real == "fixed"   # gcc may fuse sin and cos to sincos
+                            else ["sin", "cos", "sqrt", "asin", "atan"]),
         "status_codes": {"OK": 0, "ERR_NONFINITE": -1, "ERR_DOMAIN": -2,
                          "ERR_UNAVAILABLE": -3},
     }
 
 
-def render_files(tree: SearchTree, spec: Spec) -> dict[str, bytes]:
-    """Return every file of a build directory, by name."""
+def render_files(tree: SearchTree, spec: Spec,
+                 solution: Solution | None = None) -> dict[str, bytes]:
+    """Return every file of a build directory, by name.
+
+    Parameters
+    ----------
+    tree : SearchTree
+    spec : Spec
+    solution : Solution, optional
+        The solution the tree was built from; fixed-point builds need its regions for the
+        derived error bound.
+    """
     real = spec.codegen.real
-    if real not in C_TYPES:
-        raise BuildError(f"{spec.source}: [codegen] real = {real!r} is not generated yet; "
-                         f"use float32 or float64")
     lay = layout(tree)
     info = report(tree, spec, lay)
     box = _uniform_box(tree)
+    if real == "fixed":
+        return _render_fixed(tree, spec, solution, lay, info, box)
 
     def reals(values: Any) -> list[str]:
         return _reals(np.asarray(values, dtype=float).ravel(), real)
@@ -220,7 +234,7 @@ def render_files(tree: SearchTree, spec: Spec) -> dict[str, bytes]:
 
     name = spec.name
     context: dict[str, Any] = {
-        "name": name, "NAME": name.upper(), "version": __version__,
+        "name": name, "NAME": name.upper(), "version": __version__, "fixed": False,
         "source": Path(spec.source).name, "outputs": tree.outputs,
         "c_type": C_TYPES[real], "libm": LIBM[real], "ref_t": lay.ref_type,
         "plane_t": lay.plane_type, "n_maps": len(lay.maps),
@@ -253,6 +267,65 @@ def render_files(tree: SearchTree, spec: Spec) -> dict[str, bytes]:
     return {
         f"{name}.h": render("header.h.j2", **context).encode(),
         f"{name}.c": render("controller.c.j2", **context).encode(),
+        f"{name}_data.c": render("data.c.j2", **context).encode(),
+        f"{name}.empc": dumps(tree),
+        "report.json": (json.dumps(info, indent=2, sort_keys=True) + "\n").encode(),
+    }
+
+
+def _render_fixed(tree: SearchTree, spec: Spec, solution: Solution | None, lay: Layout,
+                  info: dict[str, Any], box: float | None) -> dict[str, bytes]:
+    """Return the files of a ``real = "fixed"`` build (integer tables, controller_fixed.c.j2)."""
+    if solution is None:
+        raise BuildError("a fixed-point build needs the solution (for its error bound)")
+    plan = fixed.plan(tree, spec, solution, np.array(lay.planes), np.array(lay.laws), lay.maps)
+    tab = plan.tables
+    info |= plan.report
+
+    def ints(values: Any) -> list[str]:
+        return [str(int(v)) for v in np.asarray(values).ravel()]
+
+    def matrix(values: Any) -> list[list[str]]:
+        return [ints(row) for row in np.asarray(values)]
+
+    name = spec.name
+    velocity_max = tab["velocity_max"] if tab["velocity_max"] < fixed.INT32_MAX else None
+    context: dict[str, Any] = {
+        "name": name, "NAME": name.upper(), "version": __version__, "fixed": True,
+        "source": Path(spec.source).name, "outputs": tree.outputs, "c_type": C_TYPES["fixed"],
+        "ref_t": lay.ref_type, "plane_t": lay.plane_type, "n_maps": len(lay.maps),
+        "theta_box": str(tab["box"]) if box is not None else None,
+        "n_theta": tree.n_theta, "n_z": info["n_z"],
+        "n_ref": 2 * (spec.mpc.reference_degree + 1), "n_out": tree.n_out,
+        "n_blocks": len(tree.blocks), "n_rho": lay.n_rho, "n_block_theta": lay.n_block_theta,
+        "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d),
+        "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),
+        "n_regions": tree.n_regions, "depth": lay.depth,
+        "table_bytes": info["table_bytes_total"], "q": plan.q, "shifts": plan.report["shifts"],
+        "theta_lb": ints(tab["theta_lb"]), "theta_ub": ints(tab["theta_ub"]),
+        "domain": matrix(tab["domain"]) if len(tree.d) else [],
+        "node_plane": [str(v) for v in lay.node_plane],
+        "node_left": [str(v) for v in lay.node_left],
+        "node_right": [str(v) for v in lay.node_right],
+        "planes": matrix(tab["planes"]),
+        "laws": [matrix(law) for law in tab["laws"]],
+        "block_root": [str(v) for v in lay.block_root],
+        "block_theta": [[str(int(v)) for v in b.theta_index] for b in tree.blocks],
+        "block_out": [[str(int(v)) for v in b.out_index] for b in tree.blocks],
+        "block_map": [str(v) for v in lay.block_map],
+        "map_reduce": [matrix(R) for R in tab["map_reduce"]],
+        "map_lift": [matrix(lift) for lift in tab["map_lift"]],
+        "accel_lo": ints(tab["accel_lo"]), "accel_hi": ints(tab["accel_hi"]),
+        "theta_anchor": ints(tab["theta_anchor"]), "out_q": ints(tab["out_q"]),
+        "cordic_atan": ints(tab["atan"]), "move": tree.move.start,
+        "velocity_gain": tab["velocity_gain"], "velocity_max": velocity_max,
+        **{key: tab[key] for key in ("hover_thrust", "gravity_w", "inverse_gain",
+                                     "mass_over_gain", "half_pi", "two_pi_q28",
+                                     "inv_two_pi_q33")},
+    }
+    return {
+        f"{name}.h": render("header.h.j2", **context).encode(),
+        f"{name}.c": render("controller_fixed.c.j2", **context).encode(),
         f"{name}_data.c": render("data.c.j2", **context).encode(),
         f"{name}.empc": dumps(tree),
         "report.json": (json.dumps(info, indent=2, sort_keys=True) + "\n").encode(),

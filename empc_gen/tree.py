@@ -25,6 +25,7 @@ import contextlib
 import json
 import struct
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -274,6 +275,38 @@ def _accel_rows(spec: Spec, n_z: int, n_theta: int) -> tuple[FloatArray, FloatAr
     return W_z, W_t
 
 
+def _block_laws(solution: Solution, spec: Spec) -> Iterator[
+        tuple[Any, int, list[int], list[FloatArray], FloatArray]]:
+    """Yield (block, table index, output rows, each region's law ``[K | k]``, lift) per block.
+
+    Blocks whose problem and laws are equal share a table; table indices count up from 0
+    in the order the tables first appear.
+    """
+    W_z, W_t = _output_rows(solution, spec, spec.codegen.outputs)
+    keys: list[tuple[Any, ...]] = []
+    for block in solution.structure.blocks:
+        z_idx = list(block.z_index)
+        th_idx = list(block.theta_index)
+        rows = [r for r in range(W_z.shape[0])
+                if not np.any(np.delete(W_z[r], z_idx)) and not np.any(np.delete(W_t[r], th_idx))]
+        Wz_b, Wt_b = W_z[np.ix_(rows, z_idx)], W_t[np.ix_(rows, th_idx)]
+        regions = solution.solutions[block.problem].regions
+        laws = [np.hstack([Wz_b @ r.K, (Wz_b @ r.k)[:, None]]) for r in regions]
+        key = (block.problem, _law_key(np.vstack(laws)) if laws else ())
+        if key not in keys:
+            keys.append(key)
+        yield block, keys.index(key), rows, laws, Wz_b @ block.lift + Wt_b
+
+
+def table_regions(solution: Solution, spec: Spec) -> list[tuple[Any, list[FloatArray]]]:
+    """Return, per table of `build_tree`, its regions and their laws in the table's rows."""
+    out: list[tuple[Any, list[FloatArray]]] = []
+    for block, table_index, _, laws, _ in _block_laws(solution, spec):
+        if table_index == len(out):
+            out.append((solution.solutions[block.problem].regions, laws))
+    return out
+
+
 def build_tree(solution: Solution, spec: Spec) -> SearchTree:
     """Build the search trees of a solution for the spec's ``[codegen] outputs``.
 
@@ -291,33 +324,20 @@ def build_tree(solution: Solution, spec: Spec) -> SearchTree:
     """
     outputs = spec.codegen.outputs
     mpqp = solution.mpqp
-    W_z, W_t = _output_rows(solution, spec, outputs)
-    n_out = W_z.shape[0]
+    n_out = _output_rows(solution, spec, outputs)[0].shape[0]
     accel_lo, accel_hi = np.array(spec.mpc.accel_min), np.array(spec.mpc.accel_max)
     lo, hi = np.full(n_out, -np.inf), np.full(n_out, np.inf)
     if outputs == "first_move":  # saturated regions become clamps of a moving law
         lo, hi = accel_lo, accel_hi
     tables: list[Table] = []
-    table_keys: list[tuple[Any, ...]] = []
     blocks: list[BlockMap] = []
-    for block in solution.structure.blocks:
-        z_idx = list(block.z_index)
-        th_idx = list(block.theta_index)
-        rows = [r for r in range(n_out)
-                if not np.any(np.delete(W_z[r], z_idx)) and not np.any(np.delete(W_t[r], th_idx))]
-        Wz_b, Wt_b = W_z[np.ix_(rows, z_idx)], W_t[np.ix_(rows, th_idx)]
-        sol = solution.solutions[block.problem]
-        laws = [np.hstack([Wz_b @ r.K, (Wz_b @ r.k)[:, None]]) for r in sol.regions]
-        key = (block.problem, _law_key(np.vstack(laws)) if laws else ())
-        if key in table_keys:
-            table_index = table_keys.index(key)
-        else:
-            tables.append(_build_table(sol.regions, laws, lo[rows], hi[rows]))
-            table_keys.append(key)
-            table_index = len(tables) - 1
-        blocks.append(BlockMap(theta_index=np.array(th_idx), out_index=np.array(rows),
-                               to_reduced=np.array(block.to_reduced),
-                               lift=Wz_b @ block.lift + Wt_b, table=table_index))
+    for block, table_index, rows, laws, lift in _block_laws(solution, spec):
+        if table_index == len(tables):
+            regions = solution.solutions[block.problem].regions
+            tables.append(_build_table(regions, laws, lo[rows], hi[rows]))
+        blocks.append(BlockMap(theta_index=np.array(block.theta_index), out_index=np.array(rows),
+                               to_reduced=np.array(block.to_reduced), lift=lift,
+                               table=table_index))
     return SearchTree(outputs=outputs, n_theta=mpqp.n_theta, n_z=mpqp.n_z, n_out=n_out,
                       theta_lb=np.array(mpqp.theta_lb), theta_ub=np.array(mpqp.theta_ub),
                       D=np.array(mpqp.D), d=np.array(mpqp.d), tables=tuple(tables),

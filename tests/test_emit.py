@@ -125,8 +125,8 @@ def test_output_directory_is_never_clobbered_or_half_written(tmp_path: Path) -> 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
-def test_fixed_point_is_refused_clearly(tmp_path: Path) -> None:
+def test_fixed_point_needs_the_solution_for_its_bound(tmp_path: Path) -> None:
     spec = variant(codegen={"real": "fixed"})
     tree = build_tree(solve(formulate(spec)), spec)
-    with pytest.raises(BuildError, match="fixed"):
+    with pytest.raises(BuildError, match="fixed-point build needs the solution"):
         render_files(tree, spec)
