@@ -34,6 +34,7 @@ clean:
 
 bench: $(STAMP)
 	$(BIN)/python bench/offline.py
+	$(BIN)/python bench/online_host.py
 
 fuzz: $(STAMP)
 	bash bench/fuzz.sh
