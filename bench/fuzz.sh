@@ -6,17 +6,22 @@ RUNS=${RUNS:-2000000}
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
 WORK=$(mktemp -d)
 trap 'rm -rf "$WORK"' EXIT
-for build in "real=float32" "real=float64" "outputs=first_move"; do
-  key=${build%%=*}; value=${build#*=}
-  sed -e "s/^real = .*/real = \"${value}\"/" "$ROOT/examples/paper.toml" > "$WORK/spec.toml"
+for build in "real=float32" "real=float64" "outputs=first_move" "real=fixed" "real=fixed-narrow"; do
+  key=${build%%=*}; value=${build#*=}; flags=""
+  sed -e "s/^real = .*/real = \"${value%-narrow}\"/" "$ROOT/examples/paper.toml" > "$WORK/spec.toml"
   if [ "$key" = outputs ]; then
     sed -i -e "s/^rate_hz = 50/rate_hz = 50\noutputs = \"first_move\"/" -e 's/^real = .*/real = "float32"/' "$WORK/spec.toml"
   fi
+  case "$value" in
+    fixed) flags="-DCTL_FIXED -DCTL_ACCEL_Q16=196608" ;;           # |a| <= 3 m/s^2 in Q16
+    fixed-narrow) flags="-DCTL_FIXED -DCTL_ACCEL_Q16=196608 -DEMPC_WIDE=0" ;;
+  esac
   rm -rf "$WORK/c"
   "$ROOT/.venv/bin/empc-gen" build "$WORK/spec.toml" -o "$WORK/c" > /dev/null 2>&1
+  # shellcheck disable=SC2086
   clang -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
     -DCTL_HEADER='"empc.h"' -DCTL_PREFIX=empc_ -DCTL_TABLES=empc_tables -DCTL_N_THETA=12 \
-    -DCTL_N_Z=6 -I "$WORK/c" "$ROOT/tests/c/fuzz_controller.c" "$WORK/c/empc.c" \
+    -DCTL_N_Z=6 $flags -I "$WORK/c" "$ROOT/tests/c/fuzz_controller.c" "$WORK/c/empc.c" \
     "$WORK/c/empc_data.c" -lm -o "$WORK/fuzz"
   (cd "$WORK" && ./fuzz -runs="$RUNS" -max_len=256 2>&1 | grep -E "^Done|ERROR|SUMMARY" | sed "s/^/$build: /")
 done

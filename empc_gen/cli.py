@@ -88,17 +88,43 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    require_fresh_directory(args.output, force=args.force)
+    from empc_gen import mcu
+
+    target = require_fresh_directory(args.output, force=args.force)
     spec, solution = _solve(args)
     print(solution.summary())
     tree = build_tree(solution, spec)
     files = render_files(tree, spec, solution)
-    target = write_directory(files, args.output, force=args.force)
     info = json.loads(files["report.json"])
+    staging = write_directory(files, staging_directory(target) / "out")
+    try:
+        _progress(f"compiling for {args.target}")
+        built = mcu.target_report(staging, args.target,
+                                  spec.mpc.horizon_s / spec.mpc.degree,
+                                  count=spec.codegen.max_instructions is not None
+                                  or args.target != "host")
+        mcu.check_budgets(built, spec.codegen.max_flash_bytes, spec.codegen.max_instructions,
+                          spec.source)
+        info["target"] = built
+        files["report.json"] = (json.dumps(info, indent=2, sort_keys=True) + "\n").encode()
+        (staging / "report.json").write_bytes(files["report.json"])
+    except BaseException:
+        shutil.rmtree(staging.parent, ignore_errors=True)
+        raise
+    install_directory(staging, target)
+    shutil.rmtree(staging.parent, ignore_errors=True)
     print(f"tree: {info['nodes']} nodes, {info['planes']} planes, {info['laws']} laws, "
           f"depth {info['depth']}; tables {info['table_bytes_total']} bytes ({spec.codegen.real}, "
           f"outputs {spec.codegen.outputs}); worst case {info['worst_case_multiply_adds']['step']}"
           f" multiply-adds per step")
+    if built.get("sizes") is not None:
+        counted = built.get("instructions") or {}
+        worst = (f", worst case {counted['step_worst']} instructions per step"
+                 if counted else "")
+        print(f"{args.target}: {built['flash_bytes']} bytes of flash, {built['ram_bytes']} of "
+              f"RAM{worst}; needs {', '.join(built['undefined_symbols']) or 'nothing else'}")
+    else:
+        print(f"{args.target}: sizes not measured: {built['missing']}")
     print(f"wrote {target}/: {', '.join(sorted(files))}")
     return 0
 
@@ -176,6 +202,11 @@ def _parser() -> argparse.ArgumentParser:
                                "controller, its .empc file and report.json into a new directory")
     _structure_flags(build_cmd)
     _output_flags(build_cmd, "output")
+    build_cmd.add_argument("--target", choices=["host", "cortex-m4f", "cortex-m0plus"],
+                           default="host", help="compile for this processor: record the "
+                           "flags, section sizes and (Cortex-M, emulated) worst-case "
+                           "instructions in report.json and check the spec's budgets "
+                           "(default host)")
     build_cmd.set_defaults(run=_cmd_build)
     sim_cmd = sub.add_parser("sim", help="build the controller, fly the spec's [scenario] at "
                              "rate_hz against the quadrotor model, write metrics, log and plots")

@@ -22,6 +22,7 @@ cycles: no wait states, pipeline refills or multi-cycle instructions are modelle
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import itertools
 import json
 import math
@@ -895,6 +896,88 @@ def _figures(directory: Path, target: Target, thetas: FloatArray, yaws: FloatArr
                 [emulator.run(StepInput.from_theta(th, gain, yaw)) for th, yaw in steps])
     out["instructions"] = counts
     return out
+
+
+def target_report(directory: str | Path, target: str | Target, velocity_gain: float, *,
+                  count: bool) -> dict[str, Any]:
+    """Return what ``empc-gen build --target`` records in report.json.
+
+    The compiler and flags always; when the compiler is present, the section sizes of the
+    controller objects (``flash_bytes`` = text + rodata + data), the symbols they need from
+    elsewhere and which of those are floating-point helpers; with ``count`` (a Cortex-M
+    target and unicorn installed), the worst instruction counts of ``<name>_solve`` and
+    ``<name>_step`` over the tree's longest walks (`deepest_thetas`, step at 9 yaws).
+
+    Parameters
+    ----------
+    directory : str or Path
+        A directory written by ``empc-gen build``.
+    target : str or Target
+    velocity_gain : float
+        T / n, to turn theta into step arguments.
+    count : bool
+        Emulate and count instructions.
+
+    Returns
+    -------
+    dict
+    """
+    tgt = get_target(target)
+    out: dict[str, Any] = {"name": tgt.name, "cc": tgt.cc, "cflags": list(tgt.cflags)}
+    if shutil.which(tgt.cc) is None:
+        out["sizes"] = None
+        out["missing"] = f"{tgt.cc} not found ({TOOLCHAIN_HINT})"
+        return out
+    with tempfile.TemporaryDirectory(prefix=f"empc_{tgt.name}_") as tmp:
+        objects = compile_objects(directory, tgt, Path(tmp))
+        sizes = section_sizes(objects, tgt)
+        symbols = undefined_symbols(objects, tgt)
+    total = sizes["total"]
+    out |= {"sizes": sizes, "flash_bytes": total["text"] + total["rodata"] + total["data"],
+            "ram_bytes": total["data"] + total["bss"], "undefined_symbols": sorted(symbols),
+            "float_helpers": sorted(soft_float_helpers(symbols))}
+    if count and tgt.cpu is not None and importlib.util.find_spec("unicorn") is not None:
+        emulator = Emulator(directory, tgt)
+        deepest = deepest_thetas(directory, limit=4)
+        yaws = np.linspace(-math.pi, math.pi, 9)
+        report = read_report(directory)
+        solve = ([emulator.solve(th).instructions for th in deepest]
+                 if report["outputs"] == "full" else [])
+        step = [emulator.run(StepInput.from_theta(th, velocity_gain, yaw)).instructions
+                for th in deepest for yaw in yaws]
+        out["instructions"] = {"solve_worst": max(solve, default=None),
+                               "step_worst": max(step),
+                               "inputs": f"{len(deepest)} theta on the longest tree walks, "
+                                         "step at 9 yaws in [-pi, pi]"}
+    return out
+
+
+def check_budgets(info: dict[str, Any], max_flash_bytes: int | None,
+                  max_instructions: int | None, source: str) -> None:
+    """Raise `BuildError` naming the budget when a `target_report` exceeds it."""
+    name = info["name"]
+    if max_flash_bytes is not None:
+        if info.get("sizes") is None:
+            raise BuildError(f"{source}: [codegen] max_flash_bytes needs {info['missing']}")
+        if info["flash_bytes"] > max_flash_bytes:
+            total = info["sizes"]["total"]
+            raise BuildError(
+                f"{source}: [codegen] max_flash_bytes = {max_flash_bytes} exceeded: the "
+                f"controller takes {info['flash_bytes']} bytes of flash on {name} (text "
+                f"{total['text']} + rodata {total['rodata']} + data {total['data']})")
+    if max_instructions is not None:
+        counted = info.get("instructions")
+        if counted is None:
+            why = info.get("missing") or (
+                "a Cortex-M target (--target cortex-m4f or cortex-m0plus)"
+                if get_target(name).cpu is None else "the unicorn package (pip install "
+                "empc-gen[mcu])")
+            raise BuildError(f"{source}: [codegen] max_instructions needs {why}")
+        if counted["step_worst"] > max_instructions:
+            raise BuildError(
+                f"{source}: [codegen] max_instructions = {max_instructions} exceeded: "
+                f"the step takes {counted['step_worst']} instructions in the worst case on "
+                f"{name} ({counted['inputs']})")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -116,11 +116,19 @@ class Codegen:
     outputs : str
         "full" stores the whole Lambda2 law (``<name>_solve`` and ``<name>_step``);
         "first_move" stores only the first-move acceleration ``<name>_step`` applies.
+    max_flash_bytes : int or None
+        Budget: ``empc-gen build --target`` fails when the controller's objects take more
+        flash (text + rodata + data) on that target.
+    max_instructions : int or None
+        Budget: ``empc-gen build --target`` (a Cortex-M target) fails when the worst case
+        of ``<name>_step`` over the tree's longest walks takes more instructions.
     """
 
     real: RealType
     rate_hz: float
     outputs: str = "full"
+    max_flash_bytes: int | None = None
+    max_instructions: int | None = None
 
 
 @dataclass(frozen=True)
@@ -176,15 +184,15 @@ class _Table:
             raise self.fail(key, f"must be <= {maximum:g} ({why}), got {value!r}")
         return number
 
-    def integer(self, key: str, *, minimum: int, why: str, maximum: int = 12) -> int:
+    def integer(self, key: str, *, minimum: int, why: str, maximum: int = 12,
+                why_max: str = "the monomial form of eq. 9 loses accuracy beyond") -> int:
         value = self.required(key)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(key, f"expected an integer, got {value!r}")
         if value < minimum:
             raise self.fail(key, f"must be >= {minimum} ({why}), got {value!r}")
         if value > maximum:
-            raise self.fail(key, f"must be <= {maximum} (the monomial form of eq. 9 loses "
-                            f"accuracy beyond), got {value!r}")
+            raise self.fail(key, f"must be <= {maximum} ({why_max}), got {value!r}")
         return value
 
     def pair(self, key: str, *, positive: bool = False) -> tuple[float, float]:
@@ -308,10 +316,13 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
     outputs = ct.string("outputs") if "outputs" in ct.data else "full"
     if outputs not in OUTPUTS:
         raise ct.fail("outputs", f"must be one of {', '.join(OUTPUTS)}; got {outputs!r}")
+    budgets = {key: ct.integer(key, minimum=1, maximum=2**31 - 1, why="a budget",
+                                why_max="an int32")
+               for key in ("max_flash_bytes", "max_instructions") if key in ct.data}
     codegen = Codegen(real=real,  # type: ignore[arg-type]
                       rate_hz=ct.number("rate_hz", positive=True, maximum=10_000.0,
                                         why="an outer loop, not a motor loop"),
-                      outputs=outputs)
+                      outputs=outputs, **budgets)
     ct.finish()
 
     top.raw("scenario")  # the flight scenario, validated by empc_gen.sim.scenario

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -118,3 +119,46 @@ def test_force_replaces_an_existing_build_whole(tmp_path: Path,
     assert sorted(p.name for p in out.iterdir()) == [
         "empc.c", "empc.empc", "empc.h", "empc_data.c", "report.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ctl"]   # no staging left behind
+
+
+ARM = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
+                         reason="needs arm-none-eabi-gcc")
+
+
+@ARM
+def test_build_for_a_target_records_flags_sizes_and_instructions(tmp_path: Path) -> None:
+    out = tmp_path / "m4f"
+    assert main(["build", str(PAPER_TOML), "-o", str(out), "--target", "cortex-m4f"]) == 0
+    target = json.loads((out / "report.json").read_text())["target"]
+    assert target["name"] == "cortex-m4f" and "-mfloat-abi=hard" in target["cflags"]
+    sizes = target["sizes"]["total"]
+    assert target["flash_bytes"] == sizes["text"] + sizes["rodata"] + sizes["data"] > 5000
+    assert sizes["data"] == sizes["bss"] == 0
+    assert target["float_helpers"] and set(target["undefined_symbols"]) <= {
+        "sinf", "cosf", "sincosf", "asinf", "atanf", "sqrtf", "memset", "memcpy"}
+    assert target["instructions"]["step_worst"] > target["instructions"]["solve_worst"] > 100
+
+
+@ARM
+@pytest.mark.parametrize(("budget", "target", "words"), [
+    ({"max_flash_bytes": 1000}, "cortex-m4f", ["max_flash_bytes = 1000 exceeded", "cortex-m4f",
+                                               "rodata"]),
+    ({"max_instructions": 100}, "cortex-m0plus", ["max_instructions = 100 exceeded",
+                                                  "cortex-m0plus"]),
+    ({"max_instructions": 100}, "host", ["max_instructions needs", "Cortex-M target"]),
+])
+def test_exceeded_budget_is_one_line_and_writes_nothing(
+        tmp_path: Path, budget: dict, target: str, words: list[str]) -> None:
+    data = paper_dict()
+    data["codegen"].update(budget)
+    spec = tmp_path / "budget.toml"
+    spec.write_text(dump_toml(data))
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "empc_gen", "build", str(spec), "-o",
+                           str(out), "--target", target], capture_output=True, text=True)
+    assert proc.returncode == 2
+    message = proc.stderr.strip().splitlines()[-1]
+    assert message.startswith(f"empc-gen: error: {spec}: [codegen]")
+    for word in words:
+        assert word in message
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["budget.toml"]

@@ -126,12 +126,15 @@ def test_any_theta_gets_a_status_and_a_finite_output(compiled_paper, theta: list
 
 def _build(tmp: Path, **codegen: str) -> Path:
     spec = variant(codegen=codegen)
-    tree = build_tree(solve(formulate(spec)), spec)
+    solution = solve(formulate(spec))
+    tree = build_tree(solution, spec)
     tmp.mkdir(parents=True, exist_ok=True)
-    return write_directory(render_files(tree, spec), tmp / "c")
+    return write_directory(render_files(tree, spec, solution), tmp / "c")
 
 
-BUILDS = [{"real": "float32"}, {"real": "float64"}, {"outputs": "first_move"}]
+BUILDS = [{"real": "float32"}, {"real": "float64"}, {"outputs": "first_move"},
+          {"real": "fixed"}, {"real": "fixed", "outputs": "first_move"}]
+FIXED_FLAGS = ["-DCTL_FIXED", f"-DCTL_ACCEL_Q16={3 * 2**16}"]  # the paper: |a| <= 3 m/s^2
 
 
 @pytest.mark.skipif(shutil.which("clang") is None, reason="clang (libFuzzer) not installed")
@@ -140,17 +143,19 @@ def test_libfuzzer_under_asan_and_ubsan(tmp_path: Path, codegen: dict[str, str])
     """A short run here; `make fuzz` runs millions of inputs per build."""
     out = _build(tmp_path, **codegen)
     exe = tmp_path / "fuzz"
-    subprocess.run(["clang", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
-                    "-fno-sanitize-recover=all", '-DCTL_HEADER="empc.h"',
-                    "-DCTL_PREFIX=empc_", "-DCTL_TABLES=empc_tables", "-DCTL_N_THETA=12",
-                    "-DCTL_N_Z=6", "-I", str(out),
-                    str(REPO / "tests" / "c" / "fuzz_controller.c"),
-                    str(out / "empc.c"), str(out / "empc_data.c"), "-lm", "-o", str(exe)],
-                   check=True, capture_output=True)
-    proc = subprocess.run([str(exe), "-runs=100000", "-max_len=256", "-seed=1"],
-                          capture_output=True, text=True, cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    assert "Done 100000 runs" in proc.stderr
+    fixed = codegen.get("real") == "fixed"
+    for variant_flags in ([[], ["-DEMPC_WIDE=0"]] if fixed else [[]]):  # int64 / int32 sums
+        subprocess.run(["clang", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
+                        "-fno-sanitize-recover=all", '-DCTL_HEADER="empc.h"',
+                        "-DCTL_PREFIX=empc_", "-DCTL_TABLES=empc_tables", "-DCTL_N_THETA=12",
+                        "-DCTL_N_Z=6", *(FIXED_FLAGS if fixed else []), *variant_flags,
+                        "-I", str(out), str(REPO / "tests" / "c" / "fuzz_controller.c"),
+                        str(out / "empc.c"), str(out / "empc_data.c"), "-lm", "-o", str(exe)],
+                       check=True, capture_output=True)
+        proc = subprocess.run([str(exe), "-runs=100000", "-max_len=256", "-seed=1"],
+                              capture_output=True, text=True, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        assert "Done 100000 runs" in proc.stderr
 
 
 @pytest.mark.skipif(shutil.which("cppcheck") is None, reason="cppcheck not installed")

@@ -2,7 +2,9 @@
  * -DCTL_TABLES). Each input is read as doubles: theta, then x, y, vx, vy, yaw; a byte
  * pattern picks special values (NaN, +-Inf, subnormal, huge) for some of them. Every
  * output must be finite, the step's command within the spec's acceleration bounds and
- * a level-or-bounded attitude, the status one of the documented codes. */
+ * a level-or-bounded attitude, the status one of the documented codes.
+ * With -DCTL_FIXED (real = "fixed") the input is raw int32 values instead, any bit
+ * pattern, and -DCTL_ACCEL_Q16 gives the largest |acceleration bound| in Q16. */
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -31,6 +33,56 @@ static double special(uint8_t code, double x)
     }
 }
 
+#ifdef CTL_FIXED
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    int32_t in[N_IN];
+    REAL theta[CTL_N_THETA], z[CTL_N_Z], pos[2], vel[2], ref[CTL_N_THETA - 4];
+    COMMAND cmd;
+    size_t i;
+    int status;
+    memset(in, 0, sizeof in);
+    for (i = 0; i < N_IN && (i + 1) * 4 <= size; ++i) {
+        memcpy(&in[i], data + 4 * i, 4);
+        if (size > 4 * N_IN && (data[4 * N_IN] & 1u)) {  /* mostly near the box */
+            in[i] %= 1 << 29;
+        }
+    }
+    for (i = 0; i < CTL_N_THETA; ++i) {
+        theta[i] = in[i];
+    }
+    status = FN(solve)(theta, z);
+    if (status != 0 && status != -2 && status != -3) {
+        abort();
+    }
+    for (i = 0; i < CTL_N_Z; ++i) {
+        if (status != 0 && z[i] != 0) {
+            abort();
+        }
+    }
+    for (i = 0; i < CTL_N_THETA - 4; ++i) {
+        ref[i] = theta[i];
+    }
+    pos[0] = in[CTL_N_THETA];
+    pos[1] = in[CTL_N_THETA + 1];
+    vel[0] = in[CTL_N_THETA + 2];
+    vel[1] = in[CTL_N_THETA + 3];
+    status = FN(step)(pos, vel, in[CTL_N_THETA + 4], ref, &cmd);
+    if (status != 0 && status != -2) {
+        abort();
+    }
+    for (i = 0; i < 2; ++i) {
+        if (cmd.accel[i] < -CTL_ACCEL_Q16 || cmd.accel[i] > CTL_ACCEL_Q16) {
+            abort();
+        }
+    }
+    if (cmd.roll < -104858 || cmd.roll > 104858 || cmd.pitch < -104858 || cmd.pitch > 104858
+        || cmd.thrust <= 0) {  /* |angle| <= 1.6 rad */
+        abort();
+    }
+    return 0;
+}
+#else
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     double in[N_IN];
@@ -85,3 +137,4 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     }
     return 0;
 }
+#endif
