@@ -171,7 +171,7 @@ class _Table:
         return value
 
     def number(self, key: str, *, positive: bool = False, maximum: float | None = None,
-               why: str = "") -> float:
+               why: str = "", minimum: float | None = None, why_min: str = "") -> float:
         value = self.required(key)
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise self.fail(key, f"expected a number, got {value!r}")
@@ -182,6 +182,8 @@ class _Table:
             raise self.fail(key, f"must be > 0, got {value!r}")
         if maximum is not None and number > maximum:
             raise self.fail(key, f"must be <= {maximum:g} ({why}), got {value!r}")
+        if minimum is not None and number < minimum:
+            raise self.fail(key, f"must be >= {minimum:g} ({why_min}), got {value!r}")
         return number
 
     def integer(self, key: str, *, minimum: int, why: str, maximum: int = 12,
@@ -270,7 +272,9 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
 
     mt = top.table("mpc")
     horizon_s = mt.number("horizon_s", positive=True, maximum=60.0,
-                          why="a prediction horizon of minutes is not a tracking MPC")
+                          why="a prediction horizon of minutes is not a tracking MPC",
+                          minimum=0.01, why_min="shorter, the cost matrices' powers of T "
+                          "overflow long before the solver's conditioning is lost")
     degree = mt.integer(
         "degree", minimum=2,
         why="the acceleration needs degree >= 2, and two control points are fixed by the state",

@@ -75,6 +75,7 @@ BAD = [
     (("mpc", "accel_max"), [3.0, -1.0], ["[mpc] accel_max", "zero acceleration", "axis y"]),
     (("mpc", "degree"), 30, ["[mpc] degree", "<= 12"]),
     (("mpc", "horizon_s"), 1e6, ["[mpc] horizon_s", "<= 60"]),
+    (("mpc", "horizon_s"), 2e-255, ["[mpc] horizon_s", ">= 0.01"]),
     (("codegen", "max_flash_bytes"), 0, ["[codegen] max_flash_bytes", ">= 1"]),
     (("codegen", "max_instructions"), 1.5, ["[codegen] max_instructions", "integer"]),
     (("codegen", "max_instructions"), 2**40, ["[codegen] max_instructions", "int32"]),
