@@ -95,6 +95,26 @@ def test_short_flight_with_a_float64_controller(tmp_path: Path) -> None:
     assert log.array("t")[-1] == 4.0
 
 
+def test_fixed_point_flight_matches_the_float32_one(paper_flight, tmp_path: Path) -> None:
+    """The paper's flight with the integer controller (first move, as the M0+ firmware)."""
+    from empc_gen.spec import parse_spec
+
+    spec32, scenario, *_, log32 = paper_flight
+    data = copy.deepcopy(paper_dict())
+    data["codegen"].update(real="fixed", outputs="first_move")
+    spec = parse_spec(data)
+    solution = solve(formulate(spec))
+    tree = build_tree(solution, spec)
+    controller = load(write_directory(render_files(tree, spec, solution), tmp_path / "c"))
+    log = fly(spec, scenario, controller, tree)   # raises if C and law differ beyond the bound
+    bound = controller.report["error_bound"]["wide"]["step_first_move_mps2"]
+    assert np.all(log.array("c_python_accel_diff") <= bound)
+    figures, figures32 = metrics(log, spec, scenario), metrics(log32, spec32, scenario)
+    assert abs(figures["tracking_rms_m"] - figures32["tracking_rms_m"]) < 1e-3
+    assert figures["settle_time_s"] == pytest.approx(figures32["settle_time_s"], abs=0.1)
+    assert figures["status_counts"] == {"0": figures["ticks"]}
+
+
 @pytest.mark.parametrize(("change", "words"), [
     (lambda s: s.pop("segments"), "segments"),
     (lambda s: s.update(duration_s=10.0), "must cover the reference"),

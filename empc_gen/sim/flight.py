@@ -156,6 +156,9 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller, tree: SearchTree
     log = FlightLog()
     stale: FloatArray | None = None
     u = 2.0**-24 if spec.codegen.real == "float32" else 2.0**-53
+    fixed = spec.codegen.real == "fixed"
+    fixed_bound = (float(controller.report["error_bound"]["wide"]["step_first_move_mps2"])
+                   if fixed else 0.0)
     for tick in range(ticks):
         t = tick / rate                                   # exact tick times: k / rate
         position, velocity, attitude = vehicle.position, vehicle.velocity, vehicle.attitude
@@ -176,11 +179,16 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller, tree: SearchTree
             elif fault.kind == "out_of_domain":
                 measured = measured + np.array([fault.size_m, 0.0, 0.0, 0.0])
         command = controller.step(measured[:2], measured[2:], yaw, reference.reshape(-1))
-        theta = theta_from(measured, reference, spec)
+        if fixed:  # the law at the inputs the C received (round(x 2^q)), within its bound
+            theta = theta_from(_quantised(controller, measured), _quantised(
+                controller, reference), spec)
+        else:
+            theta = theta_from(measured, reference, spec)
         status, accel_py = tree.first_move(theta)
         if status == 0:
-            tol = agreement_tol if agreement_tol is not None else max(
-                1e-9, 20 * float(np.max(_accel_bound(tree, theta, u))))
+            tol = agreement_tol if agreement_tol is not None else (
+                fixed_bound if fixed else max(
+                    1e-9, 20 * float(np.max(_accel_bound(tree, theta, u)))))
             diff = float(np.abs(command.accel - accel_py).max())
             if diff > tol:
                 raise SimulationError(f"t = {t:.2f} s: C and Python first moves differ by "
@@ -200,6 +208,13 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller, tree: SearchTree
             vehicle.step(dt, command.roll, command.pitch, scenario.yaw_rad,
                          scenario.altitude_m)
     return log
+
+
+def _quantised(controller: Controller, values: FloatArray) -> FloatArray:
+    """Return values as a fixed-point controller receives them (lengths: Q of theta)."""
+    q = 2.0 ** controller.api_q["theta"]
+    return np.asarray(controller.to_c(values, "theta"), dtype=float).reshape(
+        np.shape(values)) / q
 
 
 def _accel_bound(tree: SearchTree, theta: FloatArray, u: float) -> FloatArray:
