@@ -20,7 +20,8 @@ demo: $(STAMP)
 	rm -rf build/demo && mkdir -p build/demo
 	$(BIN)/empc-gen build examples/paper.toml -o build/demo/controller
 	$(BIN)/empc-gen sim examples/paper.toml -o build/demo/flight
-	@echo "C controller: build/demo/controller/  flight report: build/demo/flight/metrics.json  plots: build/demo/flight/*.png"
+	$(BIN)/empc-gen sim examples/paper_fixed.toml -o build/demo/flight_fixed
+	@echo "C controller: build/demo/controller/  flight report: build/demo/flight/metrics.json  plots: build/demo/flight/*.png  (fixed point: build/demo/flight_fixed/)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
