@@ -140,6 +140,20 @@ def test_build_for_a_target_records_flags_sizes_and_instructions(tmp_path: Path)
 
 
 @ARM
+def test_fixed_build_for_cortex_m0plus_needs_no_float_data_or_bss(tmp_path: Path) -> None:
+    out = tmp_path / "m0"
+    assert main(["build", str(REPO / "examples" / "paper_fixed.toml"), "-o", str(out),
+                 "--target", "cortex-m0plus"]) == 0
+    target = json.loads((out / "report.json").read_text())["target"]
+    assert "-mcpu=cortex-m0plus" in target["cflags"] and "-Werror" in target["cflags"]
+    sizes = target["sizes"]["total"]
+    assert sizes["data"] == sizes["bss"] == 0 and sizes["rodata"] > 1000
+    assert target["float_helpers"] == []
+    assert set(target["undefined_symbols"]) <= {"memcpy", "memset"}   # as documented
+    assert target["instructions"]["step_worst"] > 1000
+
+
+@ARM
 @pytest.mark.parametrize(("budget", "target", "words"), [
     ({"max_flash_bytes": 1000}, "cortex-m4f", ["max_flash_bytes = 1000 exceeded", "cortex-m4f",
                                                "rodata"]),
