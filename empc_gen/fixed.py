@@ -2,46 +2,55 @@
 
 Every number on the generated controller's call path is an ``int32_t`` holding
 ``round(x * 2**q)`` for a binary point ``q`` chosen per table from the domain. This module
-chooses those formats, proves by interval analysis over the domain that no sum can
-overflow, quantises the tables, and derives the worst-case error against the float64 law.
+chooses those formats, proves by interval analysis over the domain that no sum
+overflows, quantises the tables, and derives the worst-case error against the float64 law.
 
 Coordinates. The law is translation invariant per axis, so the C code first subtracts the
 vehicle's position from every other parameter of that axis (``theta_rel``; an integer
-subtraction, exact) and the tables are rewritten for ``theta_rel``. No sum then carries an
-absolute position of up to the box size that cancels later.
+subtraction, exact) and the tables are rewritten for ``theta_rel`` (``theta = T
+theta_rel``, ``T^-1 = I - E``). No sum then carries kilometre-sized terms that cancel.
 
-Arithmetic. One primitive, ``mul(c, v, s) = floor((c v + 2**(s-1)) / 2**s)``: the product of
-a coefficient and a value, rounded to the accumulator's format (error <= 1/2 unit in the
-last place, ulp). Accumulators are 32-bit on every target. The product is exact before its
-rounding: from ``int64_t`` where a 32 x 32 -> 64 multiply is one instruction (host, SMULL on
-Cortex-M4), and from four 16 x 16 -> 32 multiplies in 32-bit words on cores without one
-(Cortex-M0+: MULS only), with the same result bit for bit.
+Formats. A coefficient table gets the most fractional bits its largest entry allows
+(at most 31), lowered where a 64-bit sum would reach 2^62. A sum's format holds the
+exact bound of its final value over the domain box (a linear form ``w . theta_rel`` is
+``w (I - E) . theta``, bounded by ``sum |w_i| max(|lb_i|, |ub_i|)``), the largest single
+rounded term, and 1/2 per rounded term. Partial sums wrap (unsigned accumulators,
+defined in C), so only those final values must fit, and they do.
 
-Error bound, per output (all terms in the output's unit):
+Arithmetic, chosen per core by ``<NAME>_WIDE`` in the generated C:
+
+* wide (default where a 32 x 32 -> 64 multiply is one instruction: hosts, Cortex-M3/M4/M7
+  ``SMULL``/``SMLAL``): sums of exact products in 64 bits, one rounding at the end;
+  plane tests compare the exact sum with the exact constant.
+* narrow (ARMv6-M / ARMv8-M Baseline, Cortex-M0/M0+/M23, which have no such multiply):
+  ``mul(c, v, s) = floor((c v + 2^(s-1)) / 2^s)``, the product formed exactly from four
+  16 x 16 -> 32 multiplies and rounded to the sum's format (1/2 ulp), summed in 32 bits.
+
+Error bound per output, for each variant (``report.json`` ``error_bound.wide`` and
+``.narrow``; all terms in the output's unit):
 
 * ``rho = R' theta_rel``: each coefficient's quantisation error times the range of its
-  value, plus 1/2 ulp per non-zero term -> ``e_rho``.
+  value, plus 1/2 ulp (wide) or 1/2 ulp per non-zero term (narrow) -> ``e_rho``.
 * the walk happens at the computed ``rho_c``; the true law is continuous with Lipschitz
   constant ``L = max_laws |K_row|_2``, so walking at ``rho_c`` costs ``L |e_rho|_2``.
-* each plane test ``a . rho_c > b`` errs by ``eps_p`` (quantised ``a`` and ``b``, 1/2 ulp
-  per term). A test decided the wrong way leaves ``rho_c`` outside its leaf's cell by at
-  most ``eps_p / |a|`` per path plane; by Hoffman's bound the distance to the cell is at
-  most ``H sqrt(depth) max eps_p / |a_p|``, with ``H`` the largest ``1 / sigma_min`` over
-  linearly independent subsets of a leaf's normalised path planes (computed per leaf). The
-  leaf's law equals the true law on its cell, so a wrong leaf costs at most ``2 L`` times
-  that distance. (The law beyond the domain's edge is the continuation of the boundary
-  regions' laws, within the same tiny distance.)
+* each plane test ``a . rho_c > b`` errs by at most ``eps_p`` in units of ``a . rho``
+  (quantised ``a`` times the range of rho, quantised ``b``; narrow also 1/2 ulp per
+  term and for the constant's shift). A walk that errs so reaches a leaf from a point of
+  its cell with every path constraint relaxed by ``eps_p``. The leaf's law equals the
+  true law on its cell; where the point lies in region r (its domain facets relaxed by
+  ``|e_rho|``), the error is ``|clamp(f_leaf) - f_r|``, whose maximum over that polytope
+  is found exactly at its vertices (`wrong_leaf_error`).
 * the law: quantised ``K``, ``k`` and lift coefficients times the ranges of their values,
-  plus 1/2 ulp per non-zero term; then the conversion to the API format (1/2 ulp) and the
-  clamp to the quantised acceleration bounds (1/2 ulp of the bound; a clamp never
-  increases an error).
+  and 1/2 ulp (wide) or 1/2 ulp per term (narrow); the conversion to the API format
+  (1/2 ulp) and the clamp to the acceleration bounds quantised in the sum's format
+  (1/2 ulp; a clamp never increases an error).
 * ``<name>_step`` forms ``lam1 = x + (T/n) v`` (1/2 ulp plus the quantisation of T/n times
   the largest velocity the domain admits), an input error times the largest gain of the
   law on that parameter.
 
 Attitude (eq. 5) uses CORDIC: a rotation by -yaw gives the along- and cross-heading
-accelerations, two vectorings give pitch = atan2(-b, g), roll = atan2(u, sqrt(b^2 + g^2))
-and |(a, g)|; its error is derived in `_attitude_bound`.
+accelerations (b, u), two vectorings give pitch = atan2(-b, g), roll = atan2(u,
+sqrt(b^2 + g^2)) and |(a, g)|; its error is derived in `_attitude_bound`.
 """
 
 from __future__ import annotations
@@ -294,8 +303,9 @@ class FixedPlan:
     q : dict
         Fractional bits: ``theta`` (API: theta, position, velocity, reference), ``z`` (API
         Lambda2), ``rho``, ``plane_sum``, ``domain_sum``, ``out`` (per block output row),
-        and the coefficient tables ``map_reduce``, ``map_lift``, ``planes``, ``laws``,
-        ``domain``, ``velocity_gain``, plus the fixed ``api`` (16) and CORDIC formats.
+        and the coefficient tables ``map_reduce``, ``map_lift``, ``plane_a``,
+        ``plane_b``, ``law_K``, ``law_k``, ``domain_D``, ``domain_d``,
+        ``velocity_gain``, plus the fixed ``api`` (16) and CORDIC formats.
     tables : dict
         Integer tables by name, in the layout of `empc_gen.emit.Layout`.
     report : dict
