@@ -158,6 +158,24 @@ def layout(tree: SearchTree) -> Layout:
                   plane_bytes=plane_bytes)
 
 
+def move_rows(tree: SearchTree) -> int:
+    """Return how many rows of each block's law hold the first move (its last rows).
+
+    The step evaluates only those rows; they are last because the first move follows z
+    in the outputs and each block's rows are in output order.
+    """
+    counts = set()
+    for b in tree.blocks:
+        is_move = [tree.move.start <= int(o) < tree.move.stop for o in b.out_index]
+        count = sum(is_move)
+        if count == 0 or not all(is_move[len(is_move) - count:]):
+            raise BuildError("each block's law must end with its first-move rows")
+        counts.add(count)
+    if len(counts) != 1:
+        raise BuildError(f"blocks hold different numbers of first-move rows: {sorted(counts)}")
+    return int(counts.pop())
+
+
 def _uniform_box(tree: SearchTree) -> float | None:
     """Return c when the box is |theta_i| <= c for every i (one constant, no table)."""
     c = float(tree.theta_ub[0])
@@ -244,7 +262,7 @@ def render_files(tree: SearchTree, spec: Spec,
         "n_blocks": len(tree.blocks), "n_rho": lay.n_rho, "n_block_theta": lay.n_block_theta,
         "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d),
         "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),
-        "n_regions": tree.n_regions, "depth": lay.depth,
+        "n_regions": tree.n_regions, "depth": lay.depth, "n_move_rows": move_rows(tree),
         "table_bytes": info["table_bytes_total"],
         "mass": c_real(spec.vehicle.mass_kg, real), "gravity": c_real(spec.vehicle.gravity, real),
         "velocity_gain": c_real(spec.mpc.horizon_s / spec.mpc.degree, real),
@@ -300,7 +318,7 @@ def _render_fixed(tree: SearchTree, spec: Spec, solution: Solution | None, lay: 
         "n_blocks": len(tree.blocks), "n_rho": lay.n_rho, "n_block_theta": lay.n_block_theta,
         "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d),
         "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),
-        "n_regions": tree.n_regions, "depth": lay.depth,
+        "n_regions": tree.n_regions, "depth": lay.depth, "n_move_rows": move_rows(tree),
         "table_bytes": info["table_bytes_total"], "q": plan.q, "shifts": plan.report["shifts"],
         "theta_lb": ints(tab["theta_lb"]), "theta_ub": ints(tab["theta_ub"]),
         "domain": matrix(tab["domain"]) if len(tree.d) else [],

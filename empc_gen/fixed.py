@@ -31,15 +31,18 @@ Error bound per output, for each variant (``report.json`` ``error_bound.wide`` a
 
 * ``rho = R' theta_rel``: each coefficient's quantisation error times the range of its
   value, plus 1/2 ulp (wide) or 1/2 ulp per non-zero term (narrow) -> ``e_rho``.
-* the walk happens at the computed ``rho_c``; the true law is continuous with Lipschitz
-  constant ``L = max_laws |K_row|_2``, so walking at ``rho_c`` costs ``L |e_rho|_2``.
+* the walk and ``K`` act on the computed ``rho_c``, the lift on the exact theta: for a z
+  row that costs ``max_r |K_r|_2 |e_rho|_2`` (the law is continuous); the clamped first
+  move is a function ``(K + g) rho + k`` of rho (its lift is ``g . rho``), so it costs
+  ``(|g| + max_r |K_r + g|) |e_rho|_2``.
 * each plane test ``a . rho_c > b`` errs by at most ``eps_p`` in units of ``a . rho``
   (quantised ``a`` times the range of rho, quantised ``b``; narrow also 1/2 ulp per
   term and for the constant's shift). A walk that errs so reaches a leaf from a point of
   its cell with every path constraint relaxed by ``eps_p``. The leaf's law equals the
-  true law on its cell; where the point lies in region r (its domain facets relaxed by
-  ``|e_rho|``), the error is ``|clamp(f_leaf) - f_r|``, whose maximum over that polytope
-  is found exactly at its vertices (`wrong_leaf_error`).
+  true law on its cell; where the point lies in region r (every facet relaxed by
+  ``|e_rho|``, so the computed point stays in the true region's relaxed polytope), the
+  error is ``|clamp(f_leaf) - f_r|``, bounded over that polytope at its vertices
+  (`wrong_leaf_error`).
 * the law: quantised ``K``, ``k`` and lift coefficients times the ranges of their values,
   and 1/2 ulp (wide) or 1/2 ulp per term (narrow); the conversion to the API format
   (1/2 ulp) and the clamp to the acceleration bounds quantised in the sum's format
@@ -66,7 +69,7 @@ import numpy as np
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
 from empc_gen.polytope import INFEASIBLE, LP, OPTIMAL
-from empc_gen.solve import DOMAIN, Solution
+from empc_gen.solve import Solution
 from empc_gen.spec import N_AXES, Spec
 from empc_gen.tree import SearchTree, Table, table_regions
 
@@ -190,14 +193,14 @@ def _polytope_vertices(E: FloatArray, e: FloatArray) -> FloatArray | None:
 
 def _lp_extremes(E: FloatArray, e: FloatArray, leaf_law: FloatArray, law: FloatArray,
                  rows: Any) -> FloatArray | None:
-    """Points of ``E x <= e`` where ``+-(f_leaf - f)`` and ``+-f_leaf`` are extreme (LPs).
+    """Points of ``E x <= e`` where ``+-(f_leaf - f)``, ``+-f_leaf``, ``+-f`` are extreme (LPs).
 
     The maxima the caller takes over these points are the maxima over the polytope.
     Returns None when it is empty.
     """
     points = []
     for i in np.flatnonzero(rows):
-        for c in (leaf_law[i, :-1] - law[i, :-1], leaf_law[i, :-1]):
+        for c in (leaf_law[i, :-1] - law[i, :-1], leaf_law[i, :-1], law[i, :-1]):
             for sign in (1.0, -1.0):
                 status, x = LP.solve(-sign * c, E, e)
                 if status == INFEASIBLE:
@@ -211,16 +214,16 @@ def _lp_extremes(E: FloatArray, e: FloatArray, leaf_law: FloatArray, law: FloatA
 
 def wrong_leaf_error(table: Table, regions: Any, region_laws: list[FloatArray],
                      eps: list[FloatArray], margin: list[float],
-                     clamp: dict[int, tuple[float, float]]) -> list[FloatArray]:
+                     clamp: dict[int, tuple[float, float, FloatArray]]) -> list[FloatArray]:
     """Largest output error of a leaf reached by plane tests that err by at most ``eps``.
 
     A walk that errs by ``eps_p`` on plane p can reach leaf L from any point of L's cell
     with each path constraint relaxed by ``eps_p``. Where that point lies in region r
-    (its domain facets relaxed by ``margin``, the computed rho's own error), the error is
+    (every facet relaxed by ``margin``, the computed rho's own error), the error is
     ``|clamp(f_L) - f_r|``: zero where the laws are equal; otherwise its maximum over that
     polytope: at a vertex, found by enumeration for up to 3 reduced parameters and by LPs
-    beyond (``hi - min f_L`` when r is saturated at ``hi``,
-    ``max f_L - lo`` at ``lo``: clamping is exact there).
+    beyond (for a clamped row ``|u - v| + dist(v, [lo, hi])`` bounds ``|clamp(u) - v|``,
+    and for a constant v its maximum is at the extremes of u).
 
     Parameters
     ----------
@@ -234,7 +237,9 @@ def wrong_leaf_error(table: Table, regions: Any, region_laws: list[FloatArray],
     margin : list of float
         How far the computed rho may lie outside the domain, per variant.
     clamp : dict
-        Output row -> (lo, hi) for the rows the controller clamps.
+        Output row -> (lo, hi, g) for the rows the controller clamps, where the row's
+        output is ``[K | k] . [rho; 1] + g . rho`` (its lift, a function of rho: the first
+        move is invariant along the removed directions).
 
     Returns
     -------
@@ -245,13 +250,13 @@ def wrong_leaf_error(table: Table, regions: Any, region_laws: list[FloatArray],
     worst = [np.zeros(n_out) for _ in eps]
     width = table.n_rho + 1
     laws = np.array(region_laws)
-    constant = ~np.any(laws[:, :, :-1], axis=2)                        # (regions, n_out)
-    sat_hi = np.zeros_like(constant)
-    sat_lo = np.zeros_like(constant)
-    for i, (lo, hi) in clamp.items():
-        sat_hi[:, i] = constant[:, i] & np.isclose(laws[:, i, -1], hi)
-        sat_lo[:, i] = constant[:, i] & np.isclose(laws[:, i, -1], lo)
-    vertices = [np.asarray(r.vertices) for r in regions]
+    lo = np.full(n_out, -np.inf)
+    hi = np.full(n_out, np.inf)
+    gain = np.zeros((n_out, table.n_rho))
+    for i, (low, high, g) in clamp.items():
+        lo[i], hi[i], gain[i] = low, high, g
+    total = laws[:, :, :-1] + gain[None]                               # the outputs' gains
+    constant = np.all(np.abs(total) <= 1e-12 * max(1.0, float(np.abs(laws).max())), axis=2)
     # Each leaf: its path constraints (rows [a | b] of a . rho <= b) and plane indices.
     stack: list[tuple[int, list[FloatArray], list[int]]] = [(0, [], [])]
     while stack:
@@ -269,27 +274,25 @@ def wrong_leaf_error(table: Table, regions: Any, region_laws: list[FloatArray],
         differs = ~np.all(np.isclose(laws, leaf_law[None], rtol=1e-12, atol=1e-12), axis=2)
         for r in np.flatnonzero(np.any(differs, axis=1)):
             region = regions[r]
-            relax0 = eps[0][planes] / scale if planes else np.zeros(0)
-            if len(path) and np.any((vertices[r] @ path[:, :-1].T - path[:, -1]).min(axis=0)
-                                    > relax0 + 1e-12):
-                continue  # a path constraint separates the region from the relaxed cell
             E = np.vstack([path[:, :-1], region.E])
             for v, (eps_v, margin_v) in enumerate(zip(eps, margin, strict=True)):
+                # The computed rho lies within margin of the true one, which lies in some
+                # region r: every facet of r is relaxed by the margin, so the Lipschitz step
+                # (true rho -> computed rho) stays within r's own law.
                 relax = eps_v[planes] / scale if planes else np.zeros(0)
-                slack = np.where(region.facet_kind == DOMAIN, margin_v, 0.0)
-                e = np.concatenate([path[:, -1] + relax, region.e + slack])
+                e = np.concatenate([path[:, -1] + relax, region.e + margin_v])
                 X = (_polytope_vertices(E, e) if table.n_rho <= 3
                      else _lp_extremes(E, e, leaf_law, laws[r], differs[r]))
                 if X is None:
                     continue
-                f_leaf = X @ leaf_law[:, :-1].T + leaf_law[:, -1]           # (points, out)
-                f_r = X @ laws[r, :, :-1].T + laws[r, :, -1]
-                err = np.abs(f_leaf - f_r).max(axis=0)
-                for i in (int(j) for j in np.flatnonzero(differs[r])):
-                    if sat_hi[r, i]:
-                        err[i] = max(0.0, clamp[i][1] - f_leaf[:, i].min())
-                    elif sat_lo[r, i]:
-                        err[i] = max(0.0, f_leaf[:, i].max() - clamp[i][0])
+                f_leaf = X @ (leaf_law[:, :-1] + gain).T + leaf_law[:, -1]  # (points, out)
+                f_r = X @ total[r].T + laws[r, :, -1]
+                clamped = np.clip(f_leaf, lo, hi)
+                # |clamp(u) - v| <= |u - v| + dist(v, [lo, hi]); exact for a constant v
+                # (monotone in u, so extreme at the vertices).
+                outside = np.maximum(0.0, np.maximum(f_r - hi, lo - f_r)).max(axis=0)
+                err = np.where(constant[r], np.abs(clamped - f_r).max(axis=0),
+                               np.abs(f_leaf - f_r).max(axis=0) + outside)
                 worst[v] = np.maximum(worst[v], np.where(differs[r], err, 0.0))
     return worst
 
@@ -483,12 +486,29 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
                          "domain is too large for int32 arithmetic")
     margins = [float(np.linalg.norm(e)) + 1e-9 for e in e_rho_v]
     wrong_v = [np.zeros(n_out) for _ in variants]
+    # Gain of the error in rho per output: the walk and K act on the computed rho, the
+    # lift on the exact theta. z rows: max |K_r|; the clamped move, a function g . rho +
+    # K rho + k of rho: |g| (the lift's share, exact) + max |K_r + g| (the true law's).
+    lipschitz = np.zeros(n_out)
     base = 0
     for index, (table, (regions, region_laws)) in enumerate(zip(
             tree.tables, table_regions(solution, spec), strict=True)):
         axis_of = next(int(blk.out_index[move_rows[0]]) - tree.move.start
                        for blk in tree.blocks if blk.table == index)
-        clamp = {move_rows[0]: (float(tree.accel_lo[axis_of]), float(tree.accel_hi[axis_of]))}
+        block = next(blk for blk in tree.blocks if blk.table == index)
+        lift_move = block.lift[move_rows[0]]
+        g, *_ = np.linalg.lstsq(block.to_reduced.T, lift_move, rcond=None)
+        if np.abs(block.to_reduced.T @ g - lift_move).max() > 1e-9 * max(
+                1.0, float(np.abs(lift_move).max())):
+            raise BuildError("the first move is not a function of the reduced parameters; "
+                             "real = fixed needs the invariant directions removed")
+        clamp = {move_rows[0]: (float(tree.accel_lo[axis_of]), float(tree.accel_hi[axis_of]),
+                                g)}
+        gains = np.array(region_laws)[:, :, :-1]
+        lip = np.linalg.norm(gains, axis=2).max(axis=0)
+        lip[move_rows[0]] = float(np.linalg.norm(g) + np.linalg.norm(
+            gains[:, move_rows[0]] + g, axis=1).max())
+        lipschitz = np.maximum(lipschitz, lip)
         found = wrong_leaf_error(table, regions, region_laws,
                                  [e[base:base + len(table.planes)] for e in eps_v], margins,
                                  clamp)
@@ -498,7 +518,6 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
     for variant, e_rho, eps, wrong_leaf in zip(variants, e_rho_v, eps_v, wrong_v,
                                                strict=True):
         narrow = variant == "narrow"
-        lipschitz = np.linalg.norm(K, axis=2).max(axis=0)               # per output row
         rho_c = rho_range + e_rho
         n_terms = (np.count_nonzero(K, axis=2).max(axis=0) + 1
                    + max(int(np.count_nonzero(Lr, axis=1).max()) for _, Lr, *_ in rel_maps))
@@ -522,6 +541,7 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
             "first_move_mps2": float(bound[move_rows[0]]),
             "step_first_move_mps2": float(step[move_rows[0]]),
             "terms": {"rho_m": e_rho.tolist(), "plane_test_max": float(eps.max(initial=0.0)),
+                      "plane_test": eps.tolist(),
                       "wrong_leaf": wrong_leaf.tolist(), "lipschitz": lipschitz.tolist(),
                       "law_evaluation": law_eval.tolist(), "lam1_m": float(e_lam1)},
         }
@@ -595,7 +615,7 @@ def _check_shifts(shifts: dict[str, dict[str, Any]], has_domain: bool) -> None:
             for v in np.atleast_1d(value):
                 low = 1 if key in ("product", "lift") else 0
                 if key == "lift_align":
-                    low = -62
+                    low = 0
                 if not low <= int(v) <= 62:
                     raise BuildError(f"fixed-point shift {site}.{key} = {int(v)} is out of "
                                      f"range; the spec's magnitudes are too far apart")
@@ -638,6 +658,9 @@ def _cordic_constants(spec: Spec, accel: float) -> dict[str, Any]:
     gain = math.prod(math.sqrt(1 + 2.0 ** (-2 * i)) for i in range(CORDIC_ITERATIONS))
     magnitude = gain * math.sqrt(g * g + 4 * accel * accel) * 1.01 + 1.0
     q_w = value_q(magnitude, cap=28)
+    if q_w < API_Q:
+        raise BuildError(f"accelerations up to {accel:g} m/s^2 with gravity {g:g} do not fit "
+                         f"the fixed-point attitude (Q{q_w} < Q{API_Q})")
     atan_q, _ = quantise([math.atan(2.0**-i) for i in range(CORDIC_ITERATIONS)], ANGLE_Q)
     thrust = spec.vehicle.mass_kg * math.sqrt(g * g + 2 * accel * accel)
     if thrust * 2.0**API_Q > INT32_MAX / 2:

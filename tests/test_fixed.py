@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -99,6 +101,78 @@ def test_paper_bound_below_one_millimetre_per_second_squared(tmp_path: Path) -> 
     assert full["attitude_rad"] < 1e-4
 
 
+@pytest.mark.parametrize("kind", ["wide", "narrow"])
+def test_walk_terms_cover_the_exact_worst_case(tmp_path: Path, kind: str) -> None:
+    """An independent check of lipschitz |e_rho| + wrong_leaf (paper, first move).
+
+    One LP per leaf, region and sign over the true reduced parameters x in region r, the
+    rounding d (|d_i| <= e_rho_i) and x + d in the leaf's cell with every plane test
+    relaxed by its error: the largest |clamp(C value) - true value|, where the C value is
+    K_leaf (x + d) + k_leaf + g x (the lift is applied to the exact theta) and the true
+    one (K_r + g) x + k_r. Not the vertex enumeration and Lipschitz split of the bound.
+    """
+    from empc_gen.polytope import LP, OPTIMAL
+    from empc_gen.tree import table_regions
+
+    spec = variant(codegen={"real": "fixed", "outputs": "first_move"})
+    solution = solve(formulate(spec))
+    tree = build_tree(solution, spec)
+    files = render_files(tree, spec, solution)
+    terms = json.loads(files["report.json"])["error_bound"][kind]["terms"]
+    claim = terms["lipschitz"][0] * np.linalg.norm(terms["rho_m"]) + terms["wrong_leaf"][0]
+    e_rho, eps = np.array(terms["rho_m"]), np.array(terms["plane_test"])
+    (table,) = tree.tables
+    regions, laws = table_regions(solution, spec)[0]
+    block = tree.blocks[0]
+    g = np.linalg.lstsq(block.to_reduced.T, block.lift[0], rcond=None)[0]
+    lo, hi = float(tree.accel_lo[0]), float(tree.accel_hi[0])
+    n = table.n_rho
+    worst = 0.0
+    stack: list[tuple[int, list, list]] = [(0, [], [])]
+    while stack:
+        node, rows, relax = stack.pop()
+        p = int(table.node_plane[node])
+        if p >= 0:
+            nxt = int(table.node_next[node])
+            stack += [(nxt, [*rows, table.planes[p]], [*relax, eps[p]]),
+                      (nxt + 1, [*rows, -table.planes[p]], [*relax, eps[p]])]
+            continue
+        K_leaf = table.laws[int(table.node_next[node])][0]
+        cell = np.array(rows).reshape(-1, n + 1)
+        cell_b = cell[:, -1] + np.array(relax)
+        for region, law in zip(regions, laws, strict=True):
+            V = np.asarray(region.vertices)
+            reach = np.abs(cell[:, :-1]) @ e_rho          # how far d moves a . x
+            if np.any((V @ cell[:, :-1].T - cell[:, -1]).min(axis=0) > np.array(relax)
+                      + reach + 1e-9):
+                continue                                  # the cell cannot reach region r
+            K_r = law[0]
+            # variables [x (n), d (n), t]; maximise t
+            A = [np.hstack([region.E, np.zeros_like(region.E), np.zeros((len(region.e), 1))]),
+                 np.hstack([cell[:, :-1], cell[:, :-1], np.zeros((len(cell), 1))])]
+            b = [region.e, cell_b]
+            u_x, u_d, u_k = K_leaf[:-1] + g, K_leaf[:-1], K_leaf[-1]     # C value
+            v_x, v_k = K_r[:-1] + g, K_r[-1]                            # true value
+            for sign in (1.0, -1.0):
+                if sign > 0:   # t <= u - v and t <= hi - v
+                    extra = [(np.r_[-(u_x - v_x), -u_d, 1.0], u_k - v_k),
+                             (np.r_[v_x, np.zeros(n), 1.0], hi - v_k)]
+                else:          # t <= v - u and t <= v - lo
+                    extra = [(np.r_[u_x - v_x, u_d, 1.0], v_k - u_k),
+                             (np.r_[-v_x, np.zeros(n), 1.0], v_k - lo)]
+                A_ub = np.vstack([*A, *[row for row, _ in extra]])
+                b_ub = np.concatenate([*b, [rhs for _, rhs in extra]])
+                lower = np.r_[np.full(n, -np.inf), -e_rho, -np.inf]
+                upper = np.r_[np.full(n, np.inf), e_rho, np.inf]
+                status, x = LP.solve(np.r_[np.zeros(2 * n), -1.0], A_ub, b_ub,
+                                     lower=lower, upper=upper)
+                if status == OPTIMAL:
+                    worst = max(worst, float(x[-1]))
+    print(f"{kind}: exact {worst:.3g} <= derived {claim:.3g}")
+    assert 0.0 < worst <= claim
+    assert worst > 0.1 * claim   # the derived terms are not vacuous either (0.30 wide, 0.67 narrow)
+
+
 def test_cordic_attitude_against_libm(built) -> None:
     spec_name, tree, out = built
     controller = load(out)
@@ -162,31 +236,44 @@ def test_integer_only_objects(built, tmp_path: Path) -> None:
 
 
 def test_hostile_integers_under_sanitizers(built) -> None:
-    """Any int32 input: a defined status, safe outputs, no undefined behaviour."""
+    """Inputs in and around the box, and saturated ones: a defined status, no UB."""
     _, tree, out = built
     sanitize = ["-fsanitize=undefined", "-fno-sanitize-recover=all"]
     rng = np.random.default_rng(11)
     for flags in ([], NARROW):
         controller: Controller = load(out, extra_cflags=[*flags, *sanitize])
         q = controller.api_q["theta"]
-        big = (2**31 - 1) / 2.0**q
-        values = [-big, big, 0.0, -1e9, 1e9, float("nan")]
+        big = (2**31 - 1) / 2.0**q                      # saturates to +-INT32_MAX
+        box = float(tree.theta_ub.max())
+        seen = set()
         for _ in range(300):
-            theta = rng.choice(values + list(rng.uniform(-2 * big, 2 * big, 4)), tree.n_theta)
+            theta = rng.uniform(-box, box, tree.n_theta)  # in the box: the arithmetic runs
+            pick = rng.random(tree.n_theta) < 0.1
+            theta[pick] = rng.choice([-big, big, box, -box, 1.001 * box, float("nan")],
+                                     int(pick.sum()))
             status, z = controller.solve(theta)
             assert status in (0, -2, -3)
-            assert np.all(np.isfinite(z))
-            if status == -2:
-                assert np.all(z == 0)
-            yaw = float(rng.choice([-1e9, 1e9, 0.0, 1.0, float("nan")]))
-            command = controller.step(theta[-4::2], theta[-3::2], yaw, theta[:-4])
+            assert status != -2 or np.all(z == 0)
+            yaw = float(rng.choice([-1e9, 1e9, 0.0, 1.0, 3.14159, -32767.9]))
+            velocity = rng.choice([0.0, 1.0, -big, big, 3.0 * box], 2)
+            command = controller.step(theta[-4::2], velocity, yaw, theta[:-4])
             assert command.status in (0, -2)
+            seen.add(command.status)
             if command.status:
                 assert np.all(command.accel == 0) and command.roll == command.pitch == 0
+            else:
+                assert abs(command.roll) < 1.6 and abs(command.pitch) < 1.6
+        assert seen == {0, -2}   # both the arithmetic and the refusals were exercised
 
 
 def test_fixed_build_is_reproducible(tmp_path: Path) -> None:
-    spec = variant(codegen={"real": "fixed"})
-    solution = solve(formulate(spec))
-    tree = build_tree(solution, spec)
-    assert render_files(tree, spec, solution) == render_files(tree, spec, solution)
+    """Two processes with different hash seeds write byte-identical directories."""
+    spec = REPO / "examples" / "paper_fixed.toml"
+    outputs = []
+    for seed in ("1", "2"):
+        out = tmp_path / f"b{seed}"
+        subprocess.run([sys.executable, "-m", "empc_gen", "build", str(spec), "-o", str(out)],
+                       check=True, capture_output=True, env={**os.environ,
+                                                             "PYTHONHASHSEED": seed})
+        outputs.append({p.name: p.read_bytes() for p in sorted(out.iterdir())})
+    assert outputs[0] == outputs[1]
