@@ -465,6 +465,21 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
     g_q, dg = quantise(gain, q_g)
     lo_q = [int(quantise(tree.accel_lo[j], q_out[move_rows[j]])[0]) for j in range(N_AXES)]
     hi_q = [int(quantise(tree.accel_hi[j], q_out[move_rows[j]])[0]) for j in range(N_AXES)]
+    # The formats were chosen for the exact coefficients; with the quantised ones each
+    # final value moves by at most sum |dc| |v|max (triangle inequality): check again.
+    rho_q = rho_range + np.max([dR @ rng for (_, dR), (_, _, rng, _, _) in zip(
+        reduce_q, rel_maps, strict=True)], axis=0)
+    plane_q = plane_sum + da @ (rho_q + RHO_SLACK) + db
+    out_q_sum = out_sum + (dK @ (rho_q + RHO_SLACK)).max(axis=0) + dk.max(axis=0) + np.max(
+        [dL @ rng for (_, dL), (_, _, rng, _, _) in zip(lift_q, rel_maps, strict=True)],
+        axis=0)
+    for what, bound, q_fmt, terms in (
+            ("rho", rho_q.max(), q_rho, n_rho_terms), ("plane sum", plane_q.max(), q_s, n_rho + 1),
+            *((f"output {i}", out_q_sum[i], q_out[i], n_rho + n_block_theta + 1)
+              for i in range(n_out))):
+        if float(bound) * 2.0**q_fmt + terms / 2 + 1 > INT32_MAX:
+            raise BuildError(f"the quantised {what} may reach {float(bound):.6g}, beyond "
+                             f"its int32 format Q{q_fmt}")
 
     def ulp(q: Any) -> Any:
         return 2.0 ** -np.asarray(q, dtype=float)
@@ -586,10 +601,15 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
             "out_sum_abs_max": out_sum.tolist(),
             "domain_sum_abs_max": float(domain_sum.max(initial=0.0)),
             "wide_sum_abs_max": wide_sums,
-            "statement": "every sum is bounded by the sum of the absolute values of its "
-                         "terms over the domain box (plus 1/2 per rounded term); each "
-                         "format holds that bound in an int32 (narrow) or below 2^62 "
-                         "(wide), so no accumulator overflows for any theta the domain "
+            "quantised_rho_abs_max": rho_q.tolist(),
+            "quantised_plane_sum_abs_max": float(plane_q.max(initial=0.0)),
+            "quantised_out_sum_abs_max": out_q_sum.tolist(),
+            "statement": "the final value of every sum is bounded over the domain box "
+                         "(a linear form over a box, with the quantised coefficients' "
+                         "errors added), as is every single rounded term, plus 1/2 per "
+                         "rounded term; each format holds those bounds in an int32 "
+                         "(narrow) or below 2^62 (wide). Partial sums wrap in unsigned "
+                         "arithmetic, so no value overflows for any theta the domain "
                          "check admits. Saturation happens only where overflow is "
                          "possible: the box and velocity checks of the inputs "
                          "(ERR_DOMAIN) and the acceleration clamp.",
