@@ -242,7 +242,13 @@ def render_files(tree: SearchTree, spec: Spec,
     info = report(tree, spec, lay)
     box = _uniform_box(tree)
     if real == "fixed":
-        return _render_fixed(tree, spec, solution, lay, info, box)
+        if solution is None:
+            raise BuildError("a fixed-point build needs the solution (for its error bound)")
+        plan = fixed.plan(tree, spec, solution, np.array(lay.planes), np.array(lay.laws),
+                          lay.maps)
+        info |= plan.report
+        return _files(tree, spec, info, "controller_fixed.c.j2",
+                      _shared_context(tree, spec, lay, info) | _fixed_context(plan, box))
 
     def reals(values: Any) -> list[str]:
         return _reals(np.asarray(values, dtype=float).ravel(), real)
@@ -250,13 +256,30 @@ def render_files(tree: SearchTree, spec: Spec,
     def matrix(values: Any) -> list[list[str]]:
         return [reals(row) for row in np.asarray(values, dtype=float)]
 
-    name = spec.name
-    context: dict[str, Any] = {
-        "name": name, "NAME": name.upper(), "version": __version__, "fixed": False,
-        "source": Path(spec.source).name, "outputs": tree.outputs,
-        "c_type": C_TYPES[real], "libm": LIBM[real], "ref_t": lay.ref_type,
-        "plane_t": lay.plane_type, "n_maps": len(lay.maps),
+    context = _shared_context(tree, spec, lay, info) | {
+        "fixed": False, "c_type": C_TYPES[real], "libm": LIBM[real],
         "theta_box": c_real(box, real) if box is not None else None,
+        "mass": c_real(spec.vehicle.mass_kg, real), "gravity": c_real(spec.vehicle.gravity, real),
+        "velocity_gain": c_real(spec.mpc.horizon_s / spec.mpc.degree, real),
+        "theta_lb": reals(tree.theta_lb), "theta_ub": reals(tree.theta_ub),
+        "domain": matrix(np.hstack([tree.D, tree.d[:, None]])) if len(tree.d) else [],
+        "planes": matrix(lay.planes),
+        "laws": [matrix(law) for law in lay.laws],
+        "map_reduce": [matrix(R) for R, _ in lay.maps],
+        "map_lift": [matrix(lift) for _, lift in lay.maps],
+        "accel_lo": reals(spec.mpc.accel_min), "accel_hi": reals(spec.mpc.accel_max),
+    }
+    return _files(tree, spec, info, "controller.c.j2", context)
+
+
+def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
+                    info: dict[str, Any]) -> dict[str, Any]:
+    """Return what the templates receive for every real type: names, sizes, tree indices."""
+    name = spec.name
+    return {
+        "name": name, "NAME": name.upper(), "version": __version__,
+        "source": Path(spec.source).name, "outputs": tree.outputs,
+        "ref_t": lay.ref_type, "plane_t": lay.plane_type, "n_maps": len(lay.maps),
         "n_theta": tree.n_theta, "n_z": info["n_z"],
         "n_ref": 2 * (spec.mpc.reference_degree + 1), "n_out": tree.n_out,
         "n_blocks": len(tree.blocks), "n_rho": lay.n_rho, "n_block_theta": lay.n_block_theta,
@@ -264,41 +287,20 @@ def render_files(tree: SearchTree, spec: Spec,
         "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),
         "n_regions": tree.n_regions, "depth": lay.depth, "n_move_rows": move_rows(tree),
         "table_bytes": info["table_bytes_total"],
-        "mass": c_real(spec.vehicle.mass_kg, real), "gravity": c_real(spec.vehicle.gravity, real),
-        "velocity_gain": c_real(spec.mpc.horizon_s / spec.mpc.degree, real),
-        "theta_lb": reals(tree.theta_lb), "theta_ub": reals(tree.theta_ub),
-        "domain": matrix(np.hstack([tree.D, tree.d[:, None]])) if len(tree.d) else [],
         "node_plane": [str(v) for v in lay.node_plane],
         "node_left": [str(v) for v in lay.node_left],
         "node_right": [str(v) for v in lay.node_right],
-        "planes": matrix(lay.planes),
-        "laws": [matrix(law) for law in lay.laws],
         "block_root": [str(v) for v in lay.block_root],
         "block_theta": [[str(int(v)) for v in b.theta_index] for b in tree.blocks],
         "block_out": [[str(int(v)) for v in b.out_index] for b in tree.blocks],
         "block_map": [str(v) for v in lay.block_map],
-        "map_reduce": [matrix(R) for R, _ in lay.maps],
-        "map_lift": [matrix(lift) for _, lift in lay.maps],
-        "accel_lo": reals(spec.mpc.accel_min), "accel_hi": reals(spec.mpc.accel_max),
         "move": tree.move.start,
     }
-    return {
-        f"{name}.h": render("header.h.j2", **context).encode(),
-        f"{name}.c": render("controller.c.j2", **context).encode(),
-        f"{name}_data.c": render("data.c.j2", **context).encode(),
-        f"{name}.empc": dumps(tree),
-        "report.json": (json.dumps(info, indent=2, sort_keys=True) + "\n").encode(),
-    }
 
 
-def _render_fixed(tree: SearchTree, spec: Spec, solution: Solution | None, lay: Layout,
-                  info: dict[str, Any], box: float | None) -> dict[str, bytes]:
-    """Return the files of a ``real = "fixed"`` build (integer tables, controller_fixed.c.j2)."""
-    if solution is None:
-        raise BuildError("a fixed-point build needs the solution (for its error bound)")
-    plan = fixed.plan(tree, spec, solution, np.array(lay.planes), np.array(lay.laws), lay.maps)
+def _fixed_context(plan: fixed.FixedPlan, box: float | None) -> dict[str, Any]:
+    """Return the integer tables and formats of a ``real = "fixed"`` build."""
     tab = plan.tables
-    info |= plan.report
 
     def ints(values: Any) -> list[str]:
         return [str(int(v)) for v in np.asarray(values).ravel()]
@@ -306,44 +308,34 @@ def _render_fixed(tree: SearchTree, spec: Spec, solution: Solution | None, lay: 
     def matrix(values: Any) -> list[list[str]]:
         return [ints(row) for row in np.asarray(values)]
 
-    name = spec.name
-    velocity_max = tab["velocity_max"] if tab["velocity_max"] < fixed.INT32_MAX else None
-    context: dict[str, Any] = {
-        "name": name, "NAME": name.upper(), "version": __version__, "fixed": True,
-        "source": Path(spec.source).name, "outputs": tree.outputs, "c_type": C_TYPES["fixed"],
-        "ref_t": lay.ref_type, "plane_t": lay.plane_type, "n_maps": len(lay.maps),
+    return {
+        "fixed": True, "c_type": C_TYPES["fixed"], "q": plan.q,
+        "shifts": plan.report["shifts"],
         "theta_box": str(tab["box"]) if box is not None else None,
-        "n_theta": tree.n_theta, "n_z": info["n_z"],
-        "n_ref": 2 * (spec.mpc.reference_degree + 1), "n_out": tree.n_out,
-        "n_blocks": len(tree.blocks), "n_rho": lay.n_rho, "n_block_theta": lay.n_block_theta,
-        "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d),
-        "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),
-        "n_regions": tree.n_regions, "depth": lay.depth, "n_move_rows": move_rows(tree),
-        "table_bytes": info["table_bytes_total"], "q": plan.q, "shifts": plan.report["shifts"],
         "theta_lb": ints(tab["theta_lb"]), "theta_ub": ints(tab["theta_ub"]),
-        "domain": matrix(tab["domain"]) if len(tree.d) else [],
-        "node_plane": [str(v) for v in lay.node_plane],
-        "node_left": [str(v) for v in lay.node_left],
-        "node_right": [str(v) for v in lay.node_right],
+        "domain": matrix(tab["domain"]) if len(tab["domain"]) else [],
         "planes": matrix(tab["planes"]),
         "laws": [matrix(law) for law in tab["laws"]],
-        "block_root": [str(v) for v in lay.block_root],
-        "block_theta": [[str(int(v)) for v in b.theta_index] for b in tree.blocks],
-        "block_out": [[str(int(v)) for v in b.out_index] for b in tree.blocks],
-        "block_map": [str(v) for v in lay.block_map],
         "map_reduce": [matrix(R) for R in tab["map_reduce"]],
         "map_lift": [matrix(lift) for lift in tab["map_lift"]],
         "accel_lo": ints(tab["accel_lo"]), "accel_hi": ints(tab["accel_hi"]),
         "theta_anchor": ints(tab["theta_anchor"]), "out_q": ints(tab["out_q"]),
-        "cordic_atan": ints(tab["atan"]), "move": tree.move.start,
-        "velocity_gain": tab["velocity_gain"], "velocity_max": velocity_max,
+        "cordic_atan": ints(tab["atan"]), "velocity_gain": tab["velocity_gain"],
+        "velocity_max": (tab["velocity_max"] if tab["velocity_max"] < fixed.INT32_MAX
+                         else None),
         **{key: tab[key] for key in ("hover_thrust", "gravity_w", "inverse_gain",
                                      "mass_over_gain", "half_pi", "two_pi_q28",
                                      "inv_two_pi_q33")},
     }
+
+
+def _files(tree: SearchTree, spec: Spec, info: dict[str, Any], controller: str,
+           context: dict[str, Any]) -> dict[str, bytes]:
+    """Render the header, the evaluator template ``controller``, the data and the report."""
+    name = spec.name
     return {
         f"{name}.h": render("header.h.j2", **context).encode(),
-        f"{name}.c": render("controller_fixed.c.j2", **context).encode(),
+        f"{name}.c": render(controller, **context).encode(),
         f"{name}_data.c": render("data.c.j2", **context).encode(),
         f"{name}.empc": dumps(tree),
         "report.json": (json.dumps(info, indent=2, sort_keys=True) + "\n").encode(),
