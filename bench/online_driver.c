@@ -205,23 +205,6 @@ static void m_daqp_quadprog(bench_t *b, int i)
     b->iterations = b->res.iter;
 }
 
-static void m_daqp_cold(bench_t *b, int i)
-{
-    int flag;
-    form_qp(b, i);
-    daqp_deactivate_constraints(b->work);
-    flag = daqp_update_ldp(DAQP_UPDATE_v | DAQP_UPDATE_d | DAQP_UPDATE_unconstrained, b->work,
-                           &b->qp);
-    if (flag < 0) {
-        b->status = flag;
-        b->iterations = 0;
-        return;
-    }
-    daqp_solve(&b->res, b->work);
-    b->status = b->res.exitflag;
-    b->iterations = b->res.iter;
-}
-
 static void warm(bench_t *b, int i, int mask)
 {
     int flag;
@@ -235,6 +218,13 @@ static void warm(bench_t *b, int i, int mask)
     daqp_solve(&b->res, b->work);
     b->status = b->res.exitflag;
     b->iterations = b->res.iter;
+}
+
+/* Cold start: the working set emptied, then the same update and solve as warm. */
+static void m_daqp_cold(bench_t *b, int i)
+{
+    daqp_deactivate_constraints(b->work);
+    warm(b, i, DAQP_UPDATE_v | DAQP_UPDATE_d | DAQP_UPDATE_unconstrained);
 }
 
 static void m_daqp_warm(bench_t *b, int i)

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 from cffi import FFI
+from numpy.typing import NDArray
 
 from empc_gen.bezier import FloatArray
 from empc_gen.emit import cdef
@@ -26,6 +27,13 @@ from empc_gen.errors import BuildError
 
 CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
 _counter = [0]
+
+
+def to_fixed(values: Any, q: int) -> NDArray[np.int64]:
+    """Return round(x 2^q) saturated to +-(2^31 - 1), NaN as 0: the fixed-point API's input."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        scaled = np.nan_to_num(np.asarray(values, dtype=float).reshape(-1) * 2.0**q, nan=0.0)
+    return np.clip(np.round(scaled), -(2**31 - 1), 2**31 - 1).astype(np.int64)
 
 
 @dataclass(frozen=True)
@@ -59,13 +67,11 @@ class Controller:
         self.dtype = {"float32": np.float32, "float64": np.float64}.get(self.real, np.int32)
         self.api_q: dict[str, int] = dict(report.get("api_q", {}))
 
-    def to_c(self, values: Any, quantity: str) -> FloatArray:
+    def to_c(self, values: Any, quantity: str) -> NDArray[Any]:
         """Return values as the C type holds them (fixed point: round(x 2^q), saturated)."""
-        arr = np.asarray(values, dtype=float).reshape(-1)
         if self.real != "fixed":
-            return arr.astype(self.dtype)
-        scaled = np.nan_to_num(arr * 2.0 ** self.api_q[quantity], nan=0.0)
-        return np.clip(np.round(scaled), -(2**31 - 1), 2**31 - 1).astype(np.int64)
+            return np.asarray(values, dtype=float).reshape(-1).astype(self.dtype)
+        return to_fixed(values, self.api_q[quantity])
 
     def from_c(self, values: Any, quantity: str) -> FloatArray:
         """Return C values in SI units as float64."""

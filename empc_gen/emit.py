@@ -158,32 +158,6 @@ def layout(tree: SearchTree) -> Layout:
                   plane_bytes=plane_bytes)
 
 
-def move_rows(tree: SearchTree) -> int:
-    """Return how many rows of each block's law hold the first move (its last rows).
-
-    The step evaluates only those rows; they are last because the first move follows z
-    in the outputs and each block's rows are in output order.
-    """
-    counts = set()
-    for b in tree.blocks:
-        is_move = [tree.move.start <= int(o) < tree.move.stop for o in b.out_index]
-        count = sum(is_move)
-        if count == 0 or not all(is_move[len(is_move) - count:]):
-            raise BuildError("each block's law must end with its first-move rows")
-        counts.add(count)
-    if len(counts) != 1:
-        raise BuildError(f"blocks hold different numbers of first-move rows: {sorted(counts)}")
-    return int(counts.pop())
-
-
-def _uniform_box(tree: SearchTree) -> float | None:
-    """Return c when the box is |theta_i| <= c for every i (one constant, no table)."""
-    c = float(tree.theta_ub[0])
-    if np.all(tree.theta_ub == c) and np.all(tree.theta_lb == -c):
-        return c
-    return None
-
-
 def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
     """Sizes and worst-case work of the generated controller (fixed point: see `fixed`)."""
     real = spec.codegen.real
@@ -192,7 +166,7 @@ def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
     n_maps = len(lay.maps)
     n_z = tree.n_z
     table_bytes = {
-        "theta_box": 0 if _uniform_box(tree) is not None else 2 * tree.n_theta * store,
+        "theta_box": 0 if tree.uniform_box() is not None else 2 * tree.n_theta * store,
         "domain_rows": len(tree.d) * (tree.n_theta + 1) * store,
         "nodes": lay.n_inner * (lay.plane_bytes + 2 * lay.ref_bytes),
         "planes": len(lay.planes) * (lay.n_rho + 1) * store,
@@ -240,7 +214,7 @@ def render_files(tree: SearchTree, spec: Spec,
     real = spec.codegen.real
     lay = layout(tree)
     info = report(tree, spec, lay)
-    box = _uniform_box(tree)
+    box = tree.uniform_box()
     if real == "fixed":
         if solution is None:
             raise BuildError("a fixed-point build needs the solution (for its error bound)")
@@ -285,7 +259,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "n_blocks": len(tree.blocks), "n_rho": lay.n_rho, "n_block_theta": lay.n_block_theta,
         "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d),
         "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),
-        "n_regions": tree.n_regions, "depth": lay.depth, "n_move_rows": move_rows(tree),
+        "n_regions": tree.n_regions, "depth": lay.depth, "n_move_rows": tree.move_rows(),
         "table_bytes": info["table_bytes_total"],
         "node_plane": [str(v) for v in lay.node_plane],
         "node_left": [str(v) for v in lay.node_left],

@@ -508,9 +508,8 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
     base = 0
     for index, (table, (regions, region_laws)) in enumerate(zip(
             tree.tables, table_regions(solution, spec), strict=True)):
-        axis_of = next(int(blk.out_index[move_rows[0]]) - tree.move.start
-                       for blk in tree.blocks if blk.table == index)
         block = next(blk for blk in tree.blocks if blk.table == index)
+        axis_of = int(block.out_index[move_rows[0]]) - tree.move.start
         lift_move = block.lift[move_rows[0]]
         g, *_ = np.linalg.lstsq(block.to_reduced.T, lift_move, rcond=None)
         if np.abs(block.to_reduced.T @ g - lift_move).max() > 1e-9 * max(
@@ -575,7 +574,7 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
         "domain": np.hstack([D_q, d_q[:, None]]),
         "accel_lo": lo_q, "accel_hi": hi_q, "velocity_gain": int(g_q),
         "theta_anchor": [int(v) for v in anchor], "out_q": q_out,
-        "box": int(quantise(box, q_theta)[0]) if _uniform(tree) else None,
+        "box": int(quantise(box, q_theta)[0]) if tree.uniform_box() is not None else None,
         "theta_lb": quantise(tree.theta_lb, q_theta)[0],
         "theta_ub": quantise(tree.theta_ub, q_theta)[0],
         "velocity_max": min(INT32_MAX, math.floor(2.0 * box / gain * 2.0**q_theta)),
@@ -656,20 +655,10 @@ def _lam1_gain(tree: SearchTree, spec: Spec, anchor: np.ndarray, n_out: int) -> 
 
 
 def _move_rows(tree: SearchTree) -> list[int]:
-    """Block-output rows that hold the first move (row index within a block's law)."""
-    rows: list[int] = []
-    for block in tree.blocks:
-        for local, out in enumerate(block.out_index):
-            if tree.move.start <= out < tree.move.stop and local not in rows:
-                rows.append(local)
-    if len(rows) != 1:
+    """Block-output row that holds the first move, once per axis (the law's last row)."""
+    if tree.move_rows() != 1:
         raise BuildError("real = fixed needs one first-move row per block (separable axes)")
-    return rows * N_AXES
-
-
-def _uniform(tree: SearchTree) -> bool:
-    c = float(tree.theta_ub[0])
-    return bool(np.all(tree.theta_ub == c) and np.all(tree.theta_lb == -c))
+    return [len(tree.blocks[0].out_index) - 1] * N_AXES
 
 
 def _cordic_constants(spec: Spec, accel: float) -> dict[str, Any]:

@@ -42,6 +42,7 @@ import numpy as np
 from empc_gen import __version__
 from empc_gen.bezier import FloatArray
 from empc_gen.build import CFLAGS as HOST_CFLAGS
+from empc_gen.build import to_fixed
 from empc_gen.errors import BuildError, EmpcError
 from empc_gen.polytope import LP, OPTIMAL
 from empc_gen.templating import render
@@ -658,10 +659,7 @@ class Emulator:
             return arr.astype("<f4").tobytes()
         if self.real == "float64":
             return arr.astype("<f8").tobytes()
-        # as empc_gen.build.Controller converts: round to nearest, saturate, NaN -> 0
-        with np.errstate(invalid="ignore", over="ignore"):
-            scaled = np.nan_to_num(arr * 2.0 ** self._q(key), nan=0.0)
-        return np.clip(np.round(scaled), -(2**31 - 1), 2**31 - 1).astype("<i4").tobytes()
+        return to_fixed(arr, self._q(key)).astype("<i4").tobytes()
 
     def decode(self, data: bytes, keys: Sequence[str]) -> FloatArray:
         """Return the floats of one real per key."""

@@ -155,6 +155,31 @@ class SearchTree:
         """Plane tests on the longest path summed over the blocks (one walk each)."""
         return sum(self.tables[b.table].depth for b in self.blocks)
 
+    def uniform_box(self) -> float | None:
+        """Return c when the box is |theta_i| <= c for every i (one constant, no table)."""
+        c = float(self.theta_ub[0])
+        if np.all(self.theta_ub == c) and np.all(self.theta_lb == -c):
+            return c
+        return None
+
+    def move_rows(self) -> int:
+        """Return how many rows of each block's law hold the first move (its last rows).
+
+        The step evaluates only those rows; they are last because the first move follows
+        z in the outputs and each block's rows are in output order.
+        """
+        counts = set()
+        for b in self.blocks:
+            is_move = [self.move.start <= int(o) < self.move.stop for o in b.out_index]
+            count = sum(is_move)
+            if count == 0 or not all(is_move[len(is_move) - count:]):
+                raise TreeError("each block's law must end with its first-move rows")
+            counts.add(count)
+        if len(counts) != 1:
+            raise TreeError(f"blocks hold different numbers of first-move rows: "
+                            f"{sorted(counts)}")
+        return int(counts.pop())
+
     def in_domain(self, theta: FloatArray) -> bool:
         """Return whether theta is inside the box and the domain rows."""
         return bool(np.all(theta >= self.theta_lb) and np.all(theta <= self.theta_ub)
