@@ -1,7 +1,15 @@
-"""Polytope operations the explicit solver needs, each one LP with HiGHS (scipy.optimize).
+"""Polytope operations the explicit solver needs: small LPs and least-distance programs.
 
 A polytope is ``{x : E x <= e}``. Rows are kept normalised to unit length, so a slack
 is a Euclidean distance and one tolerance serves every test.
+
+Two solvers, for speed and for robustness. The programs here are tiny (at most a few
+dozen rows in at most a dozen dimensions) and there are tens of thousands of them in a
+12-parameter solve, so per-call overhead decides the time: DAQP (a dual active-set
+solver in C) takes 5-40 us per call, HiGHS through highspy 200-600 us. DAQP solves the
+Chebyshev LP by proximal-point iterations and the facet tests as least-distance
+programs; HiGHS is the fallback whenever DAQP does not report an optimal or infeasible
+exit, and the solver for every LP outside the hot path.
 """
 
 from __future__ import annotations
@@ -11,6 +19,7 @@ import os
 import sys
 from dataclasses import dataclass
 
+import daqp
 import highspy
 import numpy as np
 from numpy.typing import NDArray
@@ -21,6 +30,9 @@ from empc_gen.errors import SolverError
 
 _RADIUS_CAP = 1e9  # keeps the Chebyshev LP bounded on unbounded sets
 _INF = highspy.kHighsInf
+_DAQP_INF = 1e30  # DAQP's infinite bound
+_DAQP_OPTIMAL, _DAQP_INFEASIBLE = 1, -1
+_DAQP_PROX = 1e-2  # proximal weight of DAQP's LP iterations (any positive value converges)
 OPTIMAL, INFEASIBLE, UNBOUNDED = "optimal", "infeasible", "unbounded"
 
 
@@ -120,15 +132,47 @@ def chebyshev_ball(E: FloatArray, e: FloatArray) -> Ball | None:
     if E.shape[0] == 0:
         return Ball(np.zeros(n), _RADIUS_CAP)
     norms = np.linalg.norm(E, axis=1)
+    A = np.hstack([E, norms[:, None]])
+    decided, ball = _chebyshev_daqp(A, e)
+    if decided:
+        return ball
     c = np.zeros(n + 1)
     c[-1] = -1.0
     lower = np.full(n + 1, -_INF)
     upper = np.full(n + 1, _INF)
     lower[-1], upper[-1] = 0.0, _RADIUS_CAP
-    status, x = LP.solve(c, np.hstack([E, norms[:, None]]), e, lower=lower, upper=upper)
+    status, x = LP.solve(c, A, e, lower=lower, upper=upper)
     if status != OPTIMAL:
         return None
     return Ball(np.asarray(x[:n]), float(x[-1]))
+
+
+def _chebyshev_daqp(A: FloatArray, e: FloatArray) -> tuple[bool, Ball | None]:
+    """Maximise r s.t. ``A [x; r] <= e``, ``0 <= r <= cap`` with DAQP.
+
+    Returns (decided, ball): decided is False when DAQP neither proves the set empty nor
+    returns a point that satisfies every row to round-off (then HiGHS decides).
+    """
+    m, n1 = A.shape
+    n = n1 - 1
+    cost = np.zeros(n1)
+    cost[-1] = -1.0
+    upper = np.concatenate([np.full(n, _DAQP_INF), [_RADIUS_CAP], e])
+    lower = np.concatenate([np.full(n, -_DAQP_INF), [0.0], np.full(m, -_DAQP_INF)])
+    x, _, flag, _ = daqp.solve(np.zeros((n1, n1)), cost, A, upper, lower,
+                               np.zeros(n1 + m, dtype=np.int32), eps_prox=_DAQP_PROX)
+    LP.count += 1
+    if flag == _DAQP_INFEASIBLE:
+        return True, None
+    if flag != _DAQP_OPTIMAL:
+        return False, None
+    x = np.asarray(x)
+    scale = max(1.0, float(np.abs(e).max()))
+    radius = float(x[-1])
+    residual = float((A @ x - e).max())
+    if radius < -1e-9 * scale or residual > 1e-9 * scale:
+        return False, None
+    return True, Ball(x[:n].copy(), max(radius, 0.0))
 
 
 VERTEX_DIM_LIMIT = 6  # vertex enumeration (qhull) is used up to this dimension
@@ -166,49 +210,153 @@ def vertex_facets(E: FloatArray, e: FloatArray, interior: FloatArray,
     return facets, np.asarray(V)
 
 
-def facet_points(E: FloatArray, e: FloatArray, center: FloatArray, test: NDArray[np.bool_],
-                 tol: float) -> tuple[NDArray[np.bool_], FloatArray]:
-    """Decide which tested rows are facets, with a point in each facet's relative interior.
+_SHRINK = 10.0  # facet_rows moves every row inwards by this many tol ...
+_UNIT = 1e2  # ... and works in units of this many tol (DAQP's 1e-6 is 1e-4 tol)
 
-    For row i the projection of the interior point ``center`` onto its hyperplane is
-    tried first: when every other row holds there with margin, it is a relative-interior
-    point and no LP is needed. Otherwise the Chebyshev ball of the polytope within the
-    hyperplane decides (radius > tol: a facet). Untested rows are kept as they are.
 
-    Returns
-    -------
-    facet : ndarray of bool
-        True for facets among the tested rows and for every untested row.
-    points : ndarray, shape (rows, d)
-        A relative-interior point of each tested facet (NaN elsewhere).
+def facet_rows(E: FloatArray, e: FloatArray, center: FloatArray, radius: float,
+               test: NDArray[np.bool_], tol: float) -> NDArray[np.bool_]:
+    """Return which rows to keep: untested rows and the tested rows that are facets.
+
+    ``center`` and ``radius`` are the Chebyshev ball (``radius > tol``). Of rows on the
+    same hyperplane only the first is kept. The others are decided at once by DAQP's
+    `minrep` on the polytope with every row moved inwards by ``delta = min(10 tol,
+    radius / 2)`` (a row is redundant when its hyperplane misses the polytope of the
+    remaining rows). A row i it keeps holds a point y of the moved polytope to DAQP's
+    tolerance ``tau``, so ``y + delta E_i`` lies on its own hyperplane with slack at
+    least ``delta (1 - cos phi_ij) - tau`` on every other row j: a facet, unless some
+    row is at an angle with ``1 - cos phi < 2 tau / delta`` (under half a degree).
+    Those near-parallel rows are decided by a least-distance program (a point of the
+    hyperplane with clearance ``tol``, as in `facet_point`). Weakly redundant rows
+    (their hyperplane touches only a lower-dimensional face) and facets narrower than
+    about ``delta`` are dropped.
+    """
+    slack = e - E @ center
+    delta = min(_SHRINK * tol, 0.5 * radius)
+    unit = _UNIT * tol
+    cosine = E @ E.T
+    np.fill_diagonal(cosine, 0.0)
+    # Pairs of rows at a small angle: parallel ones (equal normals), and those too close
+    # for the certificate.
+    first, second = np.nonzero(cosine > 1.0 - 2e-6 * unit / delta)
+    parallel = np.abs(E[second] - cosine[first, second][:, None] * E[first]).max(axis=1) <= 1e-12
+    duplicate = np.zeros(len(e), dtype=bool)
+    duplicate[second[parallel & (second > first)
+                     & (np.abs(slack[first] - slack[second]) <= tol)]] = True
+    redundant = duplicate.copy()
+    redundant[~duplicate] = daqp.minrep(np.ascontiguousarray(E[~duplicate]),
+                                        (slack[~duplicate] - delta) / unit) == 1
+    LP.count += 1
+    keep = ~test | ~redundant
+    # A row parallel to a kept row needs no test: a tighter one would have made the kept
+    # row redundant, so its slack on the kept row's hyperplane is above tol.
+    near = np.zeros(len(e), dtype=bool)
+    near[first[~parallel & ~duplicate[second]]] = True
+    for row in np.flatnonzero(test & ~redundant & near):
+        keep[row] = _has_facet(E, e, slack, int(row), tol)
+    return np.asarray(keep)
+
+
+def _has_facet(E: FloatArray, e: FloatArray, slack: FloatArray, row: int, tol: float) -> bool:
+    """Return whether the hyperplane of ``row`` holds a point with clearance ``tol``."""
+    cosine = E @ E[row]
+    in_plane = np.linalg.norm(E - cosine[:, None] * E[row], axis=1)
+    parallel = in_plane <= 1e-12
+    projected = slack - slack[row] * cosine  # slack of each row at the projected centre
+    projected[row] = np.inf
+    if np.any(projected[parallel] < -tol):  # a parallel row cuts the hyperplane off
+        return False
+    if np.all(projected[~parallel] >= tol * in_plane[~parallel]):
+        return True
+    others = np.append(np.flatnonzero(~parallel), row)
+    decided, offset = _facet_point_daqp(E[others], slack[others], tol * in_plane[others], tol)
+    if not decided:
+        return _facet_point_highs(E, e, row, tol) is not None
+    return offset is not None
+
+
+def facet_point(E: FloatArray, e: FloatArray, center: FloatArray, radius: float, row: int,
+                tol: float) -> FloatArray | None:
+    """Return a point in the relative interior of facet ``row``, or None if it is no facet.
+
+    A row is a facet when its hyperplane holds a point with clearance above ``tol`` from
+    every other row, measured within the hyperplane (a row at angle phi needs slack
+    ``tol * sin(phi)``; a parallel row only a nonnegative one). The point is as central
+    as is cheap: the projection of the interior point ``center`` when it keeps a
+    clearance of 1 % of the Chebyshev radius, else the point of the facet closest to
+    ``center`` with that clearance (a least-distance program, DAQP), else with clearance
+    ``tol``; HiGHS decides where DAQP does not.
+    """
+    slack = e - E @ center
+    cosine = E @ E[row]
+    in_plane = np.linalg.norm(E - cosine[:, None] * E[row], axis=1)
+    parallel = in_plane <= 1e-12
+    projected = slack - slack[row] * cosine  # slack of each row at the projected centre
+    projected[row] = np.inf
+    if np.any(projected[parallel] < -tol):  # a parallel row cuts the hyperplane off
+        return None
+    clearance = max(tol, 1e-2 * radius)
+    if np.all(projected[~parallel] >= clearance * in_plane[~parallel]):
+        return np.asarray(center + slack[row] * E[row])
+    rows = np.append(np.flatnonzero(~parallel), row)
+    for margin in (clearance, tol) if clearance > tol else (tol,):
+        decided, offset = _facet_point_daqp(E[rows], slack[rows], margin * in_plane[rows], tol)
+        if not decided:
+            return _facet_point_highs(E, e, row, tol)
+        if offset is not None:
+            return np.asarray(center + offset)
+    return None
+
+
+def _facet_point_daqp(E: FloatArray, slack: FloatArray, margin: FloatArray,
+                      tol: float) -> tuple[bool, FloatArray | None]:
+    """Return the point y closest to 0 with ``E_last y = slack_last``, others ``<= slack - margin``.
+
+    Coordinates are relative to the centre. Returns (decided, y); decided is False when
+    DAQP neither proves there is no such point nor returns one at which every other row
+    keeps at least half its margin (then HiGHS decides).
     """
     m, d = E.shape
-    facet = ~test.copy()
-    points = np.full((m, d), np.nan)
-    # Rows equal to an earlier row (same hyperplane) are not facets of their own.
-    same = (np.abs(E[:, None, :] - E[None, :, :]).max(axis=2) <= 1e-12) & (
-        np.abs(e[:, None] - e[None, :]) <= tol)
-    duplicate = np.any(np.tril(same, k=-1), axis=1)
-    for i in np.flatnonzero(test & ~duplicate):
-        projected = center + (e[i] - E[i] @ center) * E[i]
-        slack = e - E @ projected
-        slack[i] = np.inf
-        if np.all(slack > tol):
-            facet[i], points[i] = True, projected
-            continue
-        others = np.flatnonzero(np.arange(m) != i)
-        proj = E[others] - np.outer(E[others] @ E[i], E[i])
-        c = np.zeros(d + 1)
-        c[-1] = -1.0
-        lower = np.full(d + 1, -_INF)
-        upper = np.full(d + 1, _INF)
-        lower[-1], upper[-1] = 0.0, _RADIUS_CAP
-        status, x = LP.solve(c, np.hstack([E[others], np.linalg.norm(proj, axis=1)[:, None]]),
-                             e[others], lower=lower, upper=upper,
-                             A_eq=np.append(E[i], 0.0)[None, :], b_eq=np.array([e[i]]))
-        if status == OPTIMAL and x[-1] > tol:
-            facet[i], points[i] = True, x[:d]
-    return facet, points
+    row = m - 1
+    upper = slack - margin
+    upper[row] = slack[row]
+    lower = np.full(m, -_DAQP_INF)
+    lower[row] = upper[row]
+    sense = np.zeros(m, dtype=np.int32)
+    sense[row] = 5  # equality
+    y, _, flag, _ = daqp.solve(np.eye(d), np.zeros(d), np.ascontiguousarray(E), upper, lower,
+                               sense, primal_tol=1e-3 * tol)
+    LP.count += 1
+    if flag == _DAQP_INFEASIBLE:
+        return True, None
+    if flag != _DAQP_OPTIMAL:
+        return False, None
+    y = np.asarray(y)
+    y += (slack[row] - E[row] @ y) * E[row]  # onto the hyperplane exactly
+    excess = E @ y - slack + 0.5 * margin
+    excess[row] = -np.inf
+    if np.any(excess > 0):
+        return False, None
+    return True, y
+
+
+def _facet_point_highs(E: FloatArray, e: FloatArray, row: int,
+                       tol: float) -> FloatArray | None:
+    """Return the Chebyshev centre of the facet within its hyperplane if its radius > tol."""
+    m, d = E.shape
+    others = np.flatnonzero(np.arange(m) != row)
+    proj = E[others] - np.outer(E[others] @ E[row], E[row])
+    c = np.zeros(d + 1)
+    c[-1] = -1.0
+    lower = np.full(d + 1, -_INF)
+    upper = np.full(d + 1, _INF)
+    lower[-1], upper[-1] = 0.0, _RADIUS_CAP
+    status, x = LP.solve(c, np.hstack([E[others], np.linalg.norm(proj, axis=1)[:, None]]),
+                         e[others], lower=lower, upper=upper,
+                         A_eq=np.append(E[row], 0.0)[None, :], b_eq=np.array([e[row]]))
+    if status == OPTIMAL and x[-1] > tol:
+        return np.asarray(x[:d])
+    return None
 
 
 def zonotope_hrep(center: FloatArray, generators: FloatArray) -> tuple[FloatArray, FloatArray]:

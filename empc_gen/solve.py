@@ -39,9 +39,9 @@ from empc_gen.errors import SolverError
 from empc_gen.formulate import MPQP
 from empc_gen.polytope import (
     LP,
-    OPTIMAL,
     chebyshev_ball,
-    facet_points,
+    facet_point,
+    facet_rows,
     normalise,
     vertex_facets,
 )
@@ -81,11 +81,17 @@ class CriticalRegion:
     radius: float
     dual_sets: tuple[tuple[int, ...], ...] = ()
     vertices: FloatArray | None = None
-    facet_points: FloatArray | None = None
 
     def contains(self, theta: FloatArray, tol: float = 0.0) -> bool:
         """Return whether ``E theta <= e + tol``."""
         return bool(np.all(self.E @ theta <= self.e + tol))
+
+    def row_of(self, normal: FloatArray, offset: float, tol: float) -> int | None:
+        """Return the row ``normal theta <= offset`` (unit normal, offset within tol), if any."""
+        for row in np.flatnonzero(np.abs(self.e - offset) <= tol):
+            if np.abs(self.E[row] - normal).max() <= 1e-9:
+                return int(row)
+        return None
 
 
 @dataclass(frozen=True)
@@ -278,13 +284,26 @@ class Solution:
 
 
 def _basis_rows(A: FloatArray, rows: list[int]) -> list[int]:
-    """Return a maximal linearly independent subset of ``A[rows]`` (greedy, in order)."""
+    """Return a maximal linearly independent subset of ``A[rows]`` (greedy, in order).
+
+    Gram-Schmidt with reorthogonalisation: a row joins when its component outside the
+    span of the rows before it exceeds 1e-10 of the largest entry.
+    """
+    if not rows:
+        return []
+    tol = 1e-10 * max(1.0, float(np.abs(A[rows]).max()))
+    if len(rows) <= A.shape[1] and np.linalg.svd(A[rows], compute_uv=False)[-1] > tol:
+        return list(rows)  # independent (LICQ): the common case
     basis: list[int] = []
+    ortho = np.zeros((0, A.shape[1]))
     for i in rows:
-        trial = [*basis, i]
-        if np.linalg.matrix_rank(A[trial], tol=1e-10 * max(1.0, np.abs(A[trial]).max())) == len(
-                trial):
-            basis = trial
+        v = A[i].astype(float)
+        for _ in range(2):
+            v = v - ortho.T @ (ortho @ v)
+        norm = float(np.linalg.norm(v))
+        if norm > tol:
+            basis.append(i)
+            ortho = np.vstack([ortho, v / norm])
     return basis
 
 
@@ -300,30 +319,34 @@ def _cone_facets(A: FloatArray, active: list[int], basis: list[int]) -> tuple[
     r = len(basis)
     if r == 0:
         return np.zeros((0, 0)), []
-    A_b = A[basis]
-    C = np.linalg.solve(A_b @ A_b.T, A_b @ A[active].T).T        # (|S|, r)
     if len(active) == r:  # LICQ: basis == active, the cone is the orthant lambda >= 0
         return np.eye(r), [tuple(sorted(set(active) - {basis[j]})) for j in range(r)]
+    A_b = A[basis]
+    C = np.linalg.solve(A_b @ A_b.T, A_b @ A[active].T).T        # (|S|, r)
     rows_out: list[FloatArray] = []
     sets: list[tuple[int, ...]] = []
     eps = 1e-9 * max(1.0, float(np.abs(C).max()))
-    for subset in itertools.combinations(range(len(active)), r - 1):
-        sub = C[list(subset)]
-        if r > 1 and np.linalg.matrix_rank(sub, tol=eps) < r - 1:
-            continue
-        normal = np.linalg.svd(sub)[2][-1] if r > 1 else np.ones(1)
-        signs = C @ normal
-        if np.all(signs >= -eps):
-            pass
-        elif np.all(signs <= eps):
-            normal = -normal
-            signs = -signs
-        else:
-            continue
-        if any(np.allclose(normal, seen, atol=1e-9) for seen in rows_out):
-            continue
+    # Every facet normal is orthogonal to r - 1 independent generators: one batched SVD
+    # over all such subsets gives each candidate normal and its rank.
+    if r == 1:
+        normals = np.ones((1, 1))
+    else:
+        subsets = np.array(list(itertools.combinations(range(len(active)), r - 1)))
+        _, singular, vt = np.linalg.svd(C[subsets])
+        normals = vt[singular[:, -1] > eps, -1, :]
+    # A supporting hyperplane of the cone has every generator on one side.
+    signs = normals @ C.T
+    flip = np.all(signs <= eps, axis=1) & ~np.all(signs >= -eps, axis=1)
+    normals[flip] *= -1.0
+    signs[flip] *= -1.0
+    supporting = np.all(signs >= -eps, axis=1)
+    normals, signs = normals[supporting], signs[supporting]
+    # Several subsets give the same facet: keep the first of equal normals.
+    equal = np.abs(normals[:, None, :] - normals[None, :, :]).max(axis=2) <= 1e-9
+    first = ~np.any(np.tril(equal, k=-1), axis=1)
+    for normal, sign in zip(normals[first], signs[first], strict=True):
         rows_out.append(normal)
-        sets.append(tuple(sorted(active[i] for i in np.flatnonzero(np.abs(signs) <= eps))))
+        sets.append(tuple(sorted(active[i] for i in np.flatnonzero(np.abs(sign) <= eps))))
     return np.array(rows_out).reshape(-1, r), sets
 
 
@@ -379,6 +402,13 @@ class _Explorer:
         self.Hinv = np.linalg.inv(problem.H)
         self.HinvF = self.Hinv @ problem.F
         self.Hinvf = self.Hinv @ problem.f
+        # The KKT system of every active set S is a slice of these (eq. of `region`).
+        self.HinvAT = self.Hinv @ problem.A.T
+        self.AHA = problem.A @ self.HinvAT
+        self.slack_B = problem.B + problem.A @ self.HinvF   # slack rows with S empty
+        self.slack_b = problem.b + problem.A @ self.Hinvf
+        self.kinds_domain = np.full(len(problem.g), DOMAIN)
+        self.index_domain = np.arange(len(problem.g))
         ball = chebyshev_ball(problem.G, problem.g)
         if ball is None:
             raise SolverError("the parameter domain is empty")
@@ -389,7 +419,11 @@ class _Explorer:
         self.progress = progress
         self.regions: list[CriticalRegion] = []
         self.locator = RegionLocator(problem.n_theta)
-        self.seen: set[tuple[int, ...]] = set()
+        self.cache: dict[tuple[int, ...], CriticalRegion | None] = {}
+        self.by_law: dict[bytes, list[CriticalRegion]] = {}
+        self.queue: deque[CriticalRegion] = deque()
+        self.unresolved: list[FloatArray] = []
+        self.crossed: dict[int, set[int]] = {}  # id(region) -> rows crossed into it
         self.lps_at_start = LP.count
         self.graph_steps = 0
         self.holes = 0
@@ -408,35 +442,40 @@ class _Explorer:
         n_c = p.A.shape[0]
         act = list(active)
         basis = _basis_rows(p.A, act)
+        # KKT on the basis rows: lambda = L theta + offset, z = K theta + k, and the slack
+        # b + B theta - A z = S_rows theta + s_off of every constraint under this law.
         if basis:
-            A_S = p.A[basis]
-            M = A_S @ self.Hinv @ A_S.T
-            L = -np.linalg.solve(M, p.B[basis] + A_S @ self.HinvF)
-            offset = -np.linalg.solve(M, p.b[basis] + A_S @ self.Hinvf)
-            K = -(self.HinvF + self.Hinv @ A_S.T @ L)
-            k = -(self.Hinvf + self.Hinv @ A_S.T @ offset)
+            M = self.AHA[np.ix_(basis, basis)]
+            solved = -np.linalg.solve(M, np.hstack([self.slack_B[basis],
+                                                    self.slack_b[basis, None]]))
+            L, offset = solved[:, :-1], solved[:, -1]
+            K = -(self.HinvF + self.HinvAT[:, basis] @ L)
+            k = -(self.Hinvf + self.HinvAT[:, basis] @ offset)
+            S_rows = self.slack_B + self.AHA[:, basis] @ L
+            s_off = self.slack_b + self.AHA[:, basis] @ offset
         else:
             L = np.zeros((0, p.n_theta))
             offset = np.zeros(0)
             K, k = -self.HinvF, -self.Hinvf
-        # Slack rows s_i(theta) = S_i theta + s_i of every constraint under this law.
-        S_rows = p.B - p.A @ K
-        s_off = p.b - p.A @ k
+            S_rows, s_off = self.slack_B, self.slack_b
         size = np.maximum(1.0, np.abs(S_rows).max(axis=1) * self.scale + np.abs(s_off))
         identically_zero = (np.abs(S_rows).max(axis=1) * self.scale + np.abs(s_off)
                             <= 1e-9 * size)
-        if any(not identically_zero[i] for i in act if i not in basis):
+        dependent = [i for i in act if i not in basis]
+        if dependent and not identically_zero[dependent].all():
             return None  # dependent active rows that do not hold as identities
-        promote = [i for i in range(n_c) if identically_zero[i] and i not in active]
-        if promote:
-            return self.region(tuple(sorted([*act, *promote])))
-        inactive = [i for i in range(n_c) if i not in active]
+        is_active = np.zeros(n_c, dtype=bool)
+        is_active[act] = True
+        promote = np.flatnonzero(identically_zero & ~is_active)
+        if len(promote):  # computed (and cached) once under its canonical key
+            return self._lookup(tuple(sorted([*act, *promote.tolist()])))
+        inactive = np.flatnonzero(~is_active).tolist()
         cone_rows, cone_sets = _cone_facets(p.A, act, basis)
         E_raw = np.vstack([-S_rows[inactive], -cone_rows @ L, p.G])
         e_raw = np.concatenate([s_off[inactive], cone_rows @ offset, p.g])
-        kind_raw = np.array([PRIMAL] * len(inactive) + [DUAL] * len(cone_sets)
-                            + [DOMAIN] * len(p.g))
-        index_raw = np.array(inactive + list(range(len(cone_sets))) + list(range(len(p.g))))
+        kind_raw = np.concatenate([np.full(len(inactive), PRIMAL),
+                                   np.full(len(cone_sets), DUAL), self.kinds_domain])
+        index_raw = np.concatenate([inactive, np.arange(len(cone_sets)), self.index_domain])
         E, e, keep = normalise(E_raw, e_raw)
         if E.shape[0] > keep.sum():  # a violated zero row: empty
             return None
@@ -445,18 +484,15 @@ class _Explorer:
         if ball is None or ball.radius <= self.tol:
             return None
         by_vertices = vertex_facets(E, e, ball.center, 1e-9)
-        points: FloatArray | None = None
         if by_vertices is not None:
             keep_rows, vertices = by_vertices
-        else:  # higher dimension: LPs on the interior rows only, domain rows kept
+        else:  # higher dimension: redundant interior rows removed, domain rows kept
             vertices = None
-            keep_rows, all_points = facet_points(E, e, ball.center, kind != DOMAIN, self.tol)
-            points = all_points[keep_rows]
+            keep_rows = facet_rows(E, e, ball.center, ball.radius, kind != DOMAIN, self.tol)
         return CriticalRegion(E=E[keep_rows], e=e[keep_rows], K=K, k=k, active=active,
                               facet_kind=kind[keep_rows], facet_index=index[keep_rows],
                               center=ball.center, radius=ball.radius,
-                              dual_sets=tuple(cone_sets), vertices=vertices,
-                              facet_points=points)
+                              dual_sets=tuple(cone_sets), vertices=vertices)
 
     # --- the oracle -------------------------------------------------------------------
     def active_set_at(self, theta: FloatArray) -> tuple[int, ...] | None:
@@ -477,7 +513,7 @@ class _Explorer:
             for extra in itertools.combinations(sorted(loose - strict), size)]
         best: tuple[int, ...] | None = None
         for candidate in candidates:
-            region = self.region(candidate)
+            region = self._lookup(candidate)
             if region is not None and region.contains(theta, self.tol):
                 return candidate
             if best is None and region is not None:
@@ -494,42 +530,38 @@ class _Explorer:
         return self.locator.find(x, tol)
 
     def _facet_point(self, region: CriticalRegion, row: int) -> FloatArray | None:
-        """Return a point in the relative interior of one facet (vertex mean, else an LP)."""
+        """Return a point in the relative interior of a facet (vertex mean, or `facet_point`)."""
         E, e = region.E, region.e
         if region.vertices is not None:
             V = region.vertices
             scale = max(1.0, float(np.abs(V).max()))
             return np.asarray(V[np.abs(V @ E[row] - e[row]) <= 1e-9 * scale].mean(axis=0))
-        if region.facet_points is not None and np.all(np.isfinite(region.facet_points[row])):
-            return np.asarray(region.facet_points[row])
-        others = [i for i in range(len(e)) if i != row]
-        normal = E[row]
-        proj = E[others] - np.outer(E[others] @ normal, normal)
-        norms = np.linalg.norm(proj, axis=1)
-        n = E.shape[1]
-        c = np.zeros(n + 1)
-        c[-1] = -1.0
-        lower = np.full(n + 1, -np.inf)
-        upper = np.full(n + 1, np.inf)
-        lower[-1], upper[-1] = 0.0, region.radius * 10 + 1
-        status, x = LP.solve(c, np.hstack([E[others], norms[:, None]]), e[others],
-                             lower=lower, upper=upper, A_eq=np.append(normal, 0.0)[None, :],
-                             b_eq=np.array([e[row]]))
-        if status != OPTIMAL or x[-1] <= 0:
-            return None
-        return np.asarray(x[:n])
+        return facet_point(E, e, region.center, region.radius, row, self.tol)
 
-    def _add(self, active: tuple[int, ...] | None, queue: deque[CriticalRegion]) -> bool:
-        if active is None or active in self.seen:
-            return False
-        self.seen.add(active)
+    def _lookup(self, active: tuple[int, ...]) -> CriticalRegion | None:
+        """Return the region of an active set (None if not full-dimensional), computed once.
+
+        A new region joins the solution and the queue, unless it is one already found
+        under another key: overlapping regions of a strictly convex QP share their law,
+        so only regions with the same law are compared.
+        """
+        if active in self.cache:
+            return self.cache[active]
         region = self.region(active)
-        if region is None or self._known(region.center):
-            return False
-        self.regions.append(region)
-        self.locator.add(region)
-        queue.append(region)
-        return True
+        if region is not None:
+            law = np.hstack([region.K, region.k[:, None]])
+            key = np.round(law / max(1.0, float(np.abs(law).max())), 9).tobytes()
+            same_law = self.by_law.setdefault(key, [])
+            twin = next((r for r in same_law if r.contains(region.center, -self.tol)), None)
+            if twin is not None:
+                region = twin
+            else:
+                same_law.append(region)
+                self.regions.append(region)
+                self.locator.add(region)
+                self.queue.append(region)
+        self.cache[active] = region
+        return region
 
     def _neighbours(self, region: CriticalRegion, row: int) -> list[tuple[int, ...]]:
         j = int(region.facet_index[row])
@@ -540,24 +572,47 @@ class _Explorer:
         swaps = [tuple(sorted((S | {j}) - {i})) for i in sorted(S)]
         return [grown, *swaps]
 
-    def explore(self, queue: deque[CriticalRegion]) -> None:
+    def _step(self, region: CriticalRegion, row: int) -> None:
+        """Cross one facet: find the region just across it (graph step, else the oracle).
+
+        A step nothing covers is kept in `unresolved` (a hole, filled by `run`).
+        """
+        if row in self.crossed.get(id(region), ()):
+            return  # crossed from the other side already
+        self.graph_steps += 1
+        candidates = self._neighbours(region, row)
+        for candidate in candidates:
+            found = self._lookup(candidate)
+            if found is None:
+                continue
+            twin = found.row_of(-region.E[row], -region.e[row], self.tol)
+            if twin is not None:  # the neighbour across has this facet: a regular step
+                self.crossed.setdefault(id(found), set()).add(twin)
+                return
+        step = self._across(region, row)
+        if step is None:
+            return
+        for candidate in candidates:
+            found = self._lookup(candidate)
+            if found is not None and found.contains(step, self.tol):
+                return
+        if not self._inside_domain(step) or self._known(step):
+            return
+        active = self.active_set_at(step)
+        found = None if active is None else self._lookup(active)
+        if found is None or not found.contains(step, self.tol):
+            self.unresolved.append(step)
+
+    def explore(self) -> None:
+        """Cross every interior facet of every queued region until the queue is empty."""
         last = time.monotonic()
-        while queue:
-            region = queue.popleft()
-            for row in range(len(region.e)):
-                if region.facet_kind[row] == DOMAIN:
-                    continue
-                step = self._across(region, row)
-                if step is None or self._known(step):
-                    continue
-                self.graph_steps += 1
-                for candidate in self._neighbours(region, row):
-                    self._add(candidate, queue)
-                if not self._known(step) and self._inside_domain(step):
-                    self._add(self.active_set_at(step), queue)
+        while self.queue:
+            region = self.queue.popleft()
+            for row in np.flatnonzero(region.facet_kind != DOMAIN).tolist():
+                self._step(region, row)
             if self.progress and time.monotonic() - last > 1.0:
                 last = time.monotonic()
-                self.progress(f"  regions {len(self.regions)}, queue {len(queue)}, "
+                self.progress(f"  regions {len(self.regions)}, queue {len(self.queue)}, "
                               f"oracle calls {self.oracle.calls}")
 
     def _across(self, region: CriticalRegion, row: int) -> FloatArray | None:
@@ -585,25 +640,20 @@ class _Explorer:
             self.coverage = "certified: exact LP set difference"
             return uncovered_points(self.p, self.regions, self.tol)
         # Above the vertex-enumeration limit: the point just across each interior facet
-        # must lie in a region (a necessary condition); the exact proof is `verify`.
-        holes = []
-        for region in self.regions:
-            for row in range(len(region.e)):
-                if region.facet_kind[row] == DOMAIN:
-                    continue
-                probe = self._across(region, row)
-                if (probe is not None and self._inside_domain(probe)
-                        and self._owner(probe, self.tol) is None):
-                    holes.append(probe)
+        # must lie in a region (a necessary condition, checked at every step of
+        # `explore`); the exact proof is `verify`.
+        holes = [p for p in self.unresolved if self._owner(p, self.tol) is None]
+        self.unresolved = []
         self.coverage = ("checked by facet stepping (above 6 parameters; "
                          "`empc-gen verify` proves it by LP set difference)")
         return holes
 
     def run(self) -> list[CriticalRegion]:
-        queue: deque[CriticalRegion] = deque()
-        self._add(self.active_set_at(self.domain_ball.center), queue)
+        start = self.active_set_at(self.domain_ball.center)
+        if start is not None:
+            self._lookup(start)
         for _ in range(1000):
-            self.explore(queue)
+            self.explore()
             holes = self.holes_left()
             if not holes:
                 return self.regions
@@ -611,10 +661,10 @@ class _Explorer:
                 if not self._known(centre):
                     self.holes += 1
                     active = self.active_set_at(centre)
-                    if active is not None and active in self.seen:
-                        self.seen.discard(active)
-                    self._add(active, queue)
-            if not queue:
+                    if active is not None:
+                        self.cache.pop(active, None)
+                        self._lookup(active)
+            if not self.queue:
                 raise SolverError(f"{len(holes)} uncovered piece(s) of the domain could not "
                                   f"be assigned a critical region")
         raise SolverError("region exploration did not converge")
