@@ -479,7 +479,13 @@ class _Explorer:
         E, e, keep = normalise(E_raw, e_raw)
         if E.shape[0] > keep.sum():  # a violated zero row: empty
             return None
-        kind, index = kind_raw[keep], index_raw[keep]
+        return self._close(active, E, e, kind_raw[keep], index_raw[keep], K, k,
+                           tuple(cone_sets))
+
+    def _close(self, active: tuple[int, ...], E: FloatArray, e: FloatArray, kind: IntArray,
+               index: IntArray, K: FloatArray, k: FloatArray,
+               dual_sets: tuple[tuple[int, ...], ...]) -> CriticalRegion | None:
+        """Return the region of unit-norm rows ``E theta <= e``, or None if too thin."""
         ball = chebyshev_ball(E, e)
         if ball is None or ball.radius <= self.tol:
             return None
@@ -491,8 +497,68 @@ class _Explorer:
             keep_rows = facet_rows(E, e, ball.center, ball.radius, kind != DOMAIN, self.tol)
         return CriticalRegion(E=E[keep_rows], e=e[keep_rows], K=K, k=k, active=active,
                               facet_kind=kind[keep_rows], facet_index=index[keep_rows],
-                              center=ball.center, radius=ball.radius,
-                              dual_sets=tuple(cone_sets), vertices=vertices)
+                              center=ball.center, radius=ball.radius, dual_sets=dual_sets,
+                              vertices=vertices)
+
+    def _regions_batch(self, keys: list[tuple[int, ...]]) -> dict[
+            tuple[int, ...], CriticalRegion | None]:
+        """`region` for many active sets of one size at once (one stacked KKT solve).
+
+        Only regular sets are decided here: independent rows (LICQ), no inactive row
+        active identically, no zero row. The others are left out, for `region`.
+        """
+        p = self.p
+        n_c, size = p.A.shape[0], len(keys[0])
+        out: dict[tuple[int, ...], CriticalRegion | None] = {}
+        if size == 0 or size > p.n_z:
+            return out
+        sets = np.array(keys)
+        A_S = p.A[sets]
+        floor = 1e-10 * np.maximum(1.0, np.abs(A_S).max(axis=(1, 2)))
+        independent = np.linalg.svd(A_S, compute_uv=False)[:, -1] > floor
+        sets = sets[independent]
+        keys = [key for key, ok in zip(keys, independent, strict=True) if ok]
+        if not keys:
+            return out
+        n = len(keys)
+        solved = -np.linalg.solve(self.AHA[sets[:, :, None], sets[:, None, :]],
+                                  np.concatenate([self.slack_B[sets],
+                                                  self.slack_b[sets][:, :, None]], axis=2))
+        L, offset = solved[:, :, :-1], solved[:, :, -1:]
+        AHA_S = np.ascontiguousarray(self.AHA[:, sets].transpose(1, 0, 2))
+        HAT_S = np.ascontiguousarray(self.HinvAT[:, sets].transpose(1, 0, 2))
+        S_rows = self.slack_B + AHA_S @ L
+        s_off = self.slack_b + (AHA_S @ offset)[:, :, 0]
+        K = -(self.HinvF + HAT_S @ L)
+        k = -(self.Hinvf + (HAT_S @ offset)[:, :, 0])
+        reach = np.abs(S_rows).max(axis=2) * self.scale + np.abs(s_off)
+        identically_zero = reach <= 1e-9 * np.maximum(1.0, reach)
+        is_active = np.zeros((n, n_c), dtype=bool)
+        is_active[np.arange(n)[:, None], sets] = True
+        promote = np.any(identically_zero & ~is_active, axis=1)
+        inactive = np.nonzero(~is_active)[1].reshape(n, n_c - size)
+        E_raw = np.concatenate([-np.take_along_axis(S_rows, inactive[:, :, None], axis=1), -L,
+                                np.broadcast_to(p.G, (n, *p.G.shape))], axis=1)
+        e_raw = np.concatenate([np.take_along_axis(s_off, inactive, axis=1), offset[:, :, 0],
+                                np.broadcast_to(p.g, (n, len(p.g)))], axis=1)
+        norms = np.linalg.norm(E_raw, axis=2)
+        nonzero = norms > 1e-12  # as in `normalise`
+        E, e = E_raw / np.where(nonzero, norms, 1.0)[:, :, None], e_raw / np.where(
+            nonzero, norms, 1.0)
+        kind = np.concatenate([np.full(n_c - size, PRIMAL), np.full(size, DUAL),
+                               self.kinds_domain])
+        for i, key in enumerate(keys):
+            if promote[i]:
+                continue
+            keep = nonzero[i]
+            if np.any(e_raw[i][~keep] < -1e-12):  # a violated zero row: empty
+                out[key] = None
+                continue
+            index = np.concatenate([inactive[i], np.arange(size), self.index_domain])
+            dual_sets = tuple(key[:j] + key[j + 1:] for j in range(size))
+            out[key] = self._close(key, E[i][keep], e[i][keep], kind[keep], index[keep], K[i],
+                                   k[i], dual_sets)
+        return out
 
     # --- the oracle -------------------------------------------------------------------
     def active_set_at(self, theta: FloatArray) -> tuple[int, ...] | None:
@@ -547,7 +613,30 @@ class _Explorer:
         """
         if active in self.cache:
             return self.cache[active]
-        region = self.region(active)
+        return self._register(active, self.region(active))
+
+    def _lookup_many(self, keys: list[tuple[int, ...]]) -> None:
+        """`_lookup` for many active sets: the regular ones in batches of equal size."""
+        todo = [key for key in dict.fromkeys(keys) if key not in self.cache]
+        by_size: dict[int, list[tuple[int, ...]]] = {}
+        for key in todo:
+            by_size.setdefault(len(key), []).append(key)
+        computed: dict[tuple[int, ...], CriticalRegion | None] = {}
+        for group in by_size.values():
+            computed.update(self._regions_batch(group))
+        for key in todo:
+            if key in self.cache:
+                continue
+            if key in computed:
+                self._register(key, computed[key])
+            else:
+                self._lookup(key)
+
+    def _register(self, active: tuple[int, ...],
+                  region: CriticalRegion | None) -> CriticalRegion | None:
+        """Cache the region of an active set; a new one joins the solution and the queue."""
+        if active in self.cache:  # reached through a promotion meanwhile
+            return self.cache[active]
         if region is not None:
             law = np.hstack([region.K, region.k[:, None]])
             key = np.round(law / max(1.0, float(np.abs(law).max())), 9).tobytes()
@@ -607,8 +696,14 @@ class _Explorer:
         """Cross every interior facet of every queued region until the queue is empty."""
         last = time.monotonic()
         while self.queue:
-            region = self.queue.popleft()
-            for row in np.flatnonzero(region.facet_kind != DOMAIN).tolist():
+            # One frontier at a time: the first neighbour candidate across every facet is
+            # computed in one batch, then each facet is crossed.
+            frontier = list(self.queue)
+            self.queue.clear()
+            steps = [(region, row) for region in frontier
+                     for row in np.flatnonzero(region.facet_kind != DOMAIN).tolist()]
+            self._lookup_many([self._neighbours(region, row)[0] for region, row in steps])
+            for region, row in steps:
                 self._step(region, row)
             if self.progress and time.monotonic() - last > 1.0:
                 last = time.monotonic()
@@ -772,7 +867,10 @@ def solve_problem(problem: ReducedProblem, *, tolerance: float = 1e-8,
                        oracle_calls=explorer.oracle.calls, holes_filled=explorer.holes,
                        lps=LP.count - explorer.lps_at_start, seconds=time.monotonic() - start,
                        coverage=explorer.coverage)
-    return ProblemSolution(problem=problem, regions=tuple(regions), stats=stats,
+    # Canonical order (by active set): the solution does not depend on the order in
+    # which exploration found the regions, so neither does anything built from it.
+    ordered = sorted(regions, key=lambda region: (len(region.active), region.active))
+    return ProblemSolution(problem=problem, regions=tuple(ordered), stats=stats,
                            tol=explorer.tol)
 
 
