@@ -3,8 +3,8 @@
 empc-gen (default: separable blocks + invariant directions removed; then each reduction
 switched off) against PPOPT's combinatorial and graph algorithms on the same 12-parameter
 mpQP, in one run on this machine. Writes build/bench/results.json (section "offline")
-and prints a table. Each timing is the median of --repeat runs (PPOPT: one run each,
-it takes minutes). Usage: python bench/offline.py [--repeat N] [--skip-ppopt]
+and prints a table. Each empc-gen timing is the median of --repeat runs (PPOPT: one run
+each, it takes half a minute). Usage: python bench/offline.py [--repeat N] [--skip-ppopt]
 """
 
 from __future__ import annotations
@@ -54,20 +54,22 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--skip-ppopt", action="store_true")
     parser.add_argument("--skip-unreduced", action="store_true",
-                        help="skip the runs with both reductions off (minutes)")
+                        help="skip the runs with both reductions off")
     args = parser.parse_args()
     mpqp = formulate(load_spec(ROOT / "examples" / "paper.toml"))
     rows: dict[str, tuple[float, int]] = {}
     rows["empc_gen"] = time_empc(mpqp, args.repeat)
-    rows["empc_gen_no_reduce"] = time_empc(mpqp, 1, reduce=False)
+    rows["empc_gen_no_reduce"] = time_empc(mpqp, args.repeat, reduce=False)
     if not args.skip_unreduced:
-        rows["empc_gen_no_structure"] = time_empc(mpqp, 1, separate=False, reduce=False)
+        rows["empc_gen_no_structure"] = time_empc(mpqp, args.repeat, separate=False,
+                                                  reduce=False)
     if not args.skip_ppopt:
         for algorithm in ("combinatorial", "graph"):
             rows[f"ppopt_{algorithm}"] = time_ppopt(mpqp, algorithm)
     offline: dict[str, Any] = {"inputs": "examples/paper.toml (theta in R^12, z in R^6, 20 "
                                "constraints, |theta| <= 1000)",
-                               "note": f"empc_gen: median of {args.repeat}; others: 1 run"}
+                               "note": f"empc_gen: median of {args.repeat} each; PPOPT: 1 run "
+                                       f"each"}
     for key, (seconds, regions) in rows.items():
         offline[f"{key}_s"] = seconds
         offline[f"{key}_regions"] = regions

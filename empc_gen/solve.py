@@ -7,18 +7,24 @@ Algorithm (per distinct block of `empc_gen.structure`, in its reduced parameters
 2. Active-set graph with geometric checks: for an active set S the law and the region
    come from the KKT system exactly (never from the oracle's approximate solution):
    ``lambda_S = L theta + l``, ``z = K theta + k``, the region is primal feasibility of the
-   inactive rows, ``lambda_S >= 0`` and the domain. Its minimal facets (LP redundancy
-   tests) give the neighbours: across a primal facet j the set S + {j} (or, where LICQ
-   fails, S + {j} - {i}), across a dual facet S - {j}. A neighbour candidate is kept when
-   its own region is full-dimensional; when it does not reach the point just across
-   the facet, the oracle is asked at that point (degenerate facets, weakly active
-   constraints, facets shared by more than two regions).
-3. Completeness: an exact, LP-based set difference of the domain minus all regions. Any
-   piece left (a hole) seeds step 2 again at its Chebyshev centre, until none is left.
+   inactive rows, ``lambda_S >= 0`` and the domain. Its facets (vertex enumeration up
+   to 6 parameters, `empc_gen.polytope.facet_rows` above) give the neighbours: across a
+   primal facet j the set S + {j} (or, where LICQ fails, S + {j} - {i}), across a dual
+   facet S - {j}. A step is regular when the candidate's region has the same facet
+   reversed; otherwise a point just across the facet decides, and where no candidate
+   holds it the oracle is asked there (degenerate facets, weakly active constraints,
+   facets shared by more than two regions). Exploration goes one frontier at a time,
+   and the regular candidates of a frontier are computed in one stacked KKT solve.
+3. Completeness: up to 6 parameters, every interior facet must have an identical twin,
+   else an exact, LP-based set difference of the domain minus all regions; above, every
+   step must land in a region (`empc-gen verify` runs the set difference). Any piece
+   left (a hole) seeds step 2 again, until none is left.
 
-Why this shape: the graph step costs no QP solve in the regular case and is exact; the
-oracle is used only where combinatorics are ambiguous; the final set difference turns
-"probably complete" into "complete", so the solver is both fast and robust.
+Why this shape: the graph step costs no QP solve and no point location in the regular
+case and is exact; the oracle is used only where combinatorics are ambiguous; the
+final check turns "probably complete" into "complete". What it costs is one small LP
+(the Chebyshev ball) and one redundancy pass per region, both in DAQP, so the
+12-parameter paper problem takes about a second (`bench/offline.py`).
 """
 
 from __future__ import annotations
@@ -286,8 +292,9 @@ class Solution:
 def _basis_rows(A: FloatArray, rows: list[int]) -> list[int]:
     """Return a maximal linearly independent subset of ``A[rows]`` (greedy, in order).
 
-    Gram-Schmidt with reorthogonalisation: a row joins when its component outside the
-    span of the rows before it exceeds 1e-10 of the largest entry.
+    One SVD settles the common case, all rows independent (smallest singular value
+    above 1e-10 of the largest entry); otherwise Gram-Schmidt with reorthogonalisation:
+    a row joins when its component outside the span of the rows before it exceeds that.
     """
     if not rows:
         return []
@@ -734,9 +741,10 @@ class _Explorer:
                 return []
             self.coverage = "certified: exact LP set difference"
             return uncovered_points(self.p, self.regions, self.tol)
-        # Above the vertex-enumeration limit: the point just across each interior facet
-        # must lie in a region (a necessary condition, checked at every step of
-        # `explore`); the exact proof is `verify`.
+        # Above the vertex-enumeration limit: every interior facet must have a twin in
+        # the region across, or the point just across it must lie in a region (a
+        # necessary condition, checked at every step of `explore`); the exact proof is
+        # `verify`.
         holes = [p for p in self.unresolved if self._owner(p, self.tol) is None]
         self.unresolved = []
         self.coverage = ("checked by facet stepping (above 6 parameters; "

@@ -399,15 +399,15 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray,
     if any(r.vertices is None for r in regions):
         raise TreeError("the search tree needs the regions' vertices (at most 6 reduced "
                         "parameters); solve with the structure reductions on")
-    unique: list[FloatArray] = []
-    keys: dict[tuple[float, ...], int] = {}
-    labels = []
-    for law in laws:
+    # Distinct laws numbered in the order of their keys (not of the regions).
+    by_key: dict[tuple[float, ...], FloatArray] = {}
+    for law in laws:  # of laws equal to rounding, the lexicographically smallest
         key = _law_key(law)
-        if key not in keys:
-            keys[key] = len(unique)
-            unique.append(law)
-        labels.append(keys[key])
+        if key not in by_key or tuple(law.ravel()) < tuple(by_key[key].ravel()):
+            by_key[key] = law
+    keys = {key: index for index, key in enumerate(sorted(by_key))}
+    unique: list[FloatArray] = [by_key[key] for key in sorted(by_key)]
+    labels = [keys[_law_key(law)] for law in laws]
     vertices = [np.asarray(r.vertices) for r in regions]
     if np.all(np.isfinite(lo)):
         labels = _relabel_saturated(labels, unique, vertices, lo, hi)
@@ -415,18 +415,19 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray,
     renumber = {old: new for new, old in enumerate(used)}
     labels = [renumber[x] for x in labels]
     unique = [unique[i] for i in used]
-    # Candidate hyperplanes: the distinct interior facets.
-    plane_index: dict[tuple[float, ...], int] = {}
-    planes: list[FloatArray] = []
+    # Candidate hyperplanes: the distinct interior facets, sorted by their key, so that
+    # split ties (broken by plane order) do not depend on the order of the regions.
+    planes: dict[tuple[float, ...], FloatArray] = {}
     for region in regions:
         for row in range(len(region.e)):
             if region.facet_kind[row] == DOMAIN:
                 continue
             key, a, b = _plane_key(region.E[row], float(region.e[row]))
-            if key not in plane_index:
-                plane_index[key] = len(planes)
-                planes.append(np.append(a, b))
-    P = np.array(planes).reshape(-1, regions[0].E.shape[1] + 1)
+            plane = np.append(a, b)  # of planes equal to rounding, the smallest
+            if key not in planes or tuple(plane) < tuple(planes[key]):
+                planes[key] = plane
+    P = np.array([planes[key] for key in sorted(planes)]).reshape(
+        -1, regions[0].E.shape[1] + 1)
     node_plane: list[int] = []
     node_next: list[int] = []
     depth = 0

@@ -220,6 +220,50 @@ def test_reductions_switched_off_give_the_same_solution(separate: bool, reduce: 
     assert_covered(other)
 
 
+def test_paper_without_structure_matches_daqp(paper_spec: Spec) -> None:
+    """The 12-parameter mpQP solved as a general mpQP (no block, no invariant removed)."""
+    mpqp = formulate(paper_spec)
+    solution = solve(mpqp, separate=False, reduce=False)
+    assert solution.n_regions == 43 * 43
+    assert len(solution.solutions[0].regions[0].center) == 12
+    rng = np.random.default_rng(12)
+    for theta in np.vstack([uniform_thetas(mpqp, 300, rng),
+                            realistic_thetas(paper_spec, mpqp, 300, rng)]):
+        z = solution.evaluate(theta)
+        assert z is not None
+        ref = daqp_solve(mpqp, theta)
+        assert np.abs(z - ref).max() <= 1e-8 * max(1.0, np.abs(ref).max())
+
+
+def test_batched_regions_equal_one_by_one(paper_spec: Spec) -> None:
+    """The stacked KKT path gives the regions `region` gives, set by set."""
+    from empc_gen.solve import _Explorer
+
+    problem = decompose(formulate(paper_spec), separate=False, reduce=False).problems[0]
+    rng = np.random.default_rng(3)
+    keys = sorted({tuple(sorted(rng.choice(problem.A.shape[0], size, replace=False).tolist()))
+                   for size in (1, 2, 3, 4) for _ in range(40)})
+    batched: dict = {}
+    for size in (1, 2, 3, 4):
+        batched.update(_Explorer(problem, 1e-8, None)._regions_batch(
+            [key for key in keys if len(key) == size]))
+    single = _Explorer(problem, 1e-8, None)
+    full = 0
+    assert len(batched) > 100
+    for key, region in batched.items():
+        ref = single.region(key)
+        assert (region is None) == (ref is None), key
+        if region is None or ref is None:
+            continue
+        full += 1
+        assert region.active == ref.active and region.dual_sets == ref.dual_sets
+        assert np.array_equal(region.facet_kind, ref.facet_kind)
+        assert np.array_equal(region.facet_index, ref.facet_index)
+        for name in ("E", "e", "K", "k", "center"):
+            assert np.allclose(getattr(region, name), getattr(ref, name), atol=1e-9), name
+    assert full > 20
+
+
 def test_region_count_agrees_with_ppopt(paper_spec: Spec) -> None:
     """PPOPT's combinatorial algorithm on the same (reduced) mpQP.
 

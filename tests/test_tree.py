@@ -100,6 +100,17 @@ def _same(a: SearchTree, b: SearchTree, thetas: np.ndarray) -> None:
         assert np.array_equal(a.evaluate(theta)[1], b.evaluate(theta)[1])
 
 
+def test_tree_does_not_depend_on_the_region_order(built) -> None:
+    """Split ties are broken by plane, not by the order the solver lists regions in."""
+    import dataclasses
+
+    spec, solution, tree = built
+    shuffled = tuple(dataclasses.replace(sol, regions=sol.regions[::-1])
+                     for sol in solution.solutions)
+    other = build_tree(dataclasses.replace(solution, solutions=shuffled), spec)
+    assert dumps(other) == dumps(tree)
+
+
 def test_empc_roundtrip(built) -> None:
     spec, solution, tree = built
     blob = dumps(tree)
