@@ -4,12 +4,13 @@ A polytope is ``{x : E x <= e}``. Rows are kept normalised to unit length, so a 
 is a Euclidean distance and one tolerance serves every test.
 
 Two solvers, for speed and for robustness. The programs here are tiny (at most a few
-dozen rows in at most a dozen dimensions) and there are tens of thousands of them in a
+dozen rows in at most a dozen dimensions) and there are thousands of them in a
 12-parameter solve, so per-call overhead decides the time: DAQP (a dual active-set
 solver in C) takes 5-40 us per call, HiGHS through highspy 200-600 us. DAQP solves the
-Chebyshev LP by proximal-point iterations and the facet tests as least-distance
-programs; HiGHS is the fallback whenever DAQP does not report an optimal or infeasible
-exit, and the solver for every LP outside the hot path.
+Chebyshev LP by proximal-point iterations, removes redundant rows (`minrep`) and finds
+facet points as least-distance programs; HiGHS is the fallback whenever DAQP does not
+return a verified optimum or a proof of infeasibility, and the solver for every LP
+outside the hot path.
 """
 
 from __future__ import annotations
@@ -253,26 +254,8 @@ def facet_rows(E: FloatArray, e: FloatArray, center: FloatArray, radius: float,
     near = np.zeros(len(e), dtype=bool)
     near[first[~parallel & ~duplicate[second]]] = True
     for row in np.flatnonzero(test & ~redundant & near):
-        keep[row] = _has_facet(E, e, slack, int(row), tol)
+        keep[row] = facet_point(E, e, center, 0.0, int(row), tol) is not None
     return np.asarray(keep)
-
-
-def _has_facet(E: FloatArray, e: FloatArray, slack: FloatArray, row: int, tol: float) -> bool:
-    """Return whether the hyperplane of ``row`` holds a point with clearance ``tol``."""
-    cosine = E @ E[row]
-    in_plane = np.linalg.norm(E - cosine[:, None] * E[row], axis=1)
-    parallel = in_plane <= 1e-12
-    projected = slack - slack[row] * cosine  # slack of each row at the projected centre
-    projected[row] = np.inf
-    if np.any(projected[parallel] < -tol):  # a parallel row cuts the hyperplane off
-        return False
-    if np.all(projected[~parallel] >= tol * in_plane[~parallel]):
-        return True
-    others = np.append(np.flatnonzero(~parallel), row)
-    decided, offset = _facet_point_daqp(E[others], slack[others], tol * in_plane[others], tol)
-    if not decided:
-        return _facet_point_highs(E, e, row, tol) is not None
-    return offset is not None
 
 
 def facet_point(E: FloatArray, e: FloatArray, center: FloatArray, radius: float, row: int,
