@@ -659,14 +659,16 @@ class _Explorer:
         self.cache[active] = region
         return region
 
-    def _neighbours(self, region: CriticalRegion, row: int) -> list[tuple[int, ...]]:
+    def _neighbours(self, region: CriticalRegion, row: int) -> Iterator[tuple[int, ...]]:
+        """Yield the active sets across a facet, the likely one first."""
         j = int(region.facet_index[row])
-        S = set(region.active)
         if region.facet_kind[row] == DUAL:
-            return [region.dual_sets[j]]
-        grown = tuple(sorted(S | {j}))
-        swaps = [tuple(sorted((S | {j}) - {i})) for i in sorted(S)]
-        return [grown, *swaps]
+            yield region.dual_sets[j]
+            return
+        grown = tuple(sorted((*region.active, j)))
+        yield grown
+        for i in region.active:  # where LICQ fails across: swap one row out
+            yield tuple(x for x in grown if x != i)
 
     def _step(self, region: CriticalRegion, row: int) -> None:
         """Cross one facet: find the region just across it (graph step, else the oracle).
@@ -676,8 +678,8 @@ class _Explorer:
         if row in self.crossed.get(id(region), ()):
             return  # crossed from the other side already
         self.graph_steps += 1
-        candidates = self._neighbours(region, row)
-        for candidate in candidates:
+        regions: list[CriticalRegion] = []
+        for candidate in self._neighbours(region, row):
             found = self._lookup(candidate)
             if found is None:
                 continue
@@ -685,13 +687,12 @@ class _Explorer:
             if twin is not None:  # the neighbour across has this facet: a regular step
                 self.crossed.setdefault(id(found), set()).add(twin)
                 return
+            regions.append(found)
         step = self._across(region, row)
         if step is None:
             return
-        for candidate in candidates:
-            found = self._lookup(candidate)
-            if found is not None and found.contains(step, self.tol):
-                return
+        if any(found.contains(step, self.tol) for found in regions):
+            return
         if not self._inside_domain(step) or self._known(step):
             return
         active = self.active_set_at(step)
@@ -709,7 +710,8 @@ class _Explorer:
             self.queue.clear()
             steps = [(region, row) for region in frontier
                      for row in np.flatnonzero(region.facet_kind != DOMAIN).tolist()]
-            self._lookup_many([self._neighbours(region, row)[0] for region, row in steps])
+            self._lookup_many([next(self._neighbours(region, row)) for region, row in steps
+                               if row not in self.crossed.get(id(region), ())])
             for region, row in steps:
                 self._step(region, row)
             if self.progress and time.monotonic() - last > 1.0:
