@@ -148,6 +148,16 @@ def chebyshev_ball(E: FloatArray, e: FloatArray) -> Ball | None:
     return Ball(np.asarray(x[:n]), float(x[-1]))
 
 
+def _daqp(H: FloatArray, f: FloatArray, A: FloatArray, upper: FloatArray, lower: FloatArray,
+          sense: NDArray[np.int32], **settings: float) -> tuple[bool, FloatArray | None]:
+    """Run DAQP; return (True, x) when optimal, (True, None) when infeasible, else (False, None)."""
+    x, _, flag, _ = daqp.solve(H, f, A, upper, lower, sense, **settings)
+    LP.count += 1
+    if flag == _DAQP_OPTIMAL:
+        return True, np.array(x)
+    return flag == _DAQP_INFEASIBLE, None
+
+
 def _chebyshev_daqp(A: FloatArray, e: FloatArray) -> tuple[bool, Ball | None]:
     """Maximise r s.t. ``A [x; r] <= e``, ``0 <= r <= cap`` with DAQP.
 
@@ -160,14 +170,10 @@ def _chebyshev_daqp(A: FloatArray, e: FloatArray) -> tuple[bool, Ball | None]:
     cost[-1] = -1.0
     upper = np.concatenate([np.full(n, _DAQP_INF), [_RADIUS_CAP], e])
     lower = np.concatenate([np.full(n, -_DAQP_INF), [0.0], np.full(m, -_DAQP_INF)])
-    x, _, flag, _ = daqp.solve(np.zeros((n1, n1)), cost, A, upper, lower,
-                               np.zeros(n1 + m, dtype=np.int32), eps_prox=_DAQP_PROX)
-    LP.count += 1
-    if flag == _DAQP_INFEASIBLE:
-        return True, None
-    if flag != _DAQP_OPTIMAL:
-        return False, None
-    x = np.asarray(x)
+    decided, x = _daqp(np.zeros((n1, n1)), cost, A, upper, lower,
+                       np.zeros(n1 + m, dtype=np.int32), eps_prox=_DAQP_PROX)
+    if x is None:
+        return decided, None
     scale = max(1.0, float(np.abs(e).max()))
     radius = float(x[-1])
     residual = float((A @ x - e).max())
@@ -307,14 +313,10 @@ def _facet_point_daqp(E: FloatArray, slack: FloatArray, margin: FloatArray,
     lower[row] = upper[row]
     sense = np.zeros(m, dtype=np.int32)
     sense[row] = 5  # equality
-    y, _, flag, _ = daqp.solve(np.eye(d), np.zeros(d), np.ascontiguousarray(E), upper, lower,
-                               sense, primal_tol=1e-3 * tol)
-    LP.count += 1
-    if flag == _DAQP_INFEASIBLE:
-        return True, None
-    if flag != _DAQP_OPTIMAL:
-        return False, None
-    y = np.asarray(y)
+    decided, y = _daqp(np.eye(d), np.zeros(d), np.ascontiguousarray(E), upper, lower, sense,
+                       primal_tol=1e-3 * tol)
+    if y is None:
+        return decided, None
     y += (slack[row] - E[row] @ y) * E[row]  # onto the hyperplane exactly
     excess = E @ y - slack + 0.5 * margin
     excess[row] = -np.inf
