@@ -161,8 +161,9 @@ def _daqp(H: FloatArray, f: FloatArray, A: FloatArray, upper: FloatArray, lower:
 def _chebyshev_daqp(A: FloatArray, e: FloatArray) -> tuple[bool, Ball | None]:
     """Maximise r s.t. ``A [x; r] <= e``, ``0 <= r <= cap`` with DAQP.
 
-    Returns (decided, ball): decided is False when DAQP neither proves the set empty nor
-    returns a point that satisfies every row to round-off (then HiGHS decides).
+    Returns (decided, ball): decided only when DAQP returns a ball of radius at least
+    1e-6 of the offsets that satisfies every row to round-off; otherwise (thin or
+    empty sets included) HiGHS decides.
     """
     m, n1 = A.shape
     n = n1 - 1
@@ -170,16 +171,18 @@ def _chebyshev_daqp(A: FloatArray, e: FloatArray) -> tuple[bool, Ball | None]:
     cost[-1] = -1.0
     upper = np.concatenate([np.full(n, _DAQP_INF), [_RADIUS_CAP], e])
     lower = np.concatenate([np.full(n, -_DAQP_INF), [0.0], np.full(m, -_DAQP_INF)])
-    decided, x = _daqp(np.zeros((n1, n1)), cost, A, upper, lower,
-                       np.zeros(n1 + m, dtype=np.int32), eps_prox=_DAQP_PROX)
-    if x is None:
-        return decided, None
+    _, x = _daqp(np.zeros((n1, n1)), cost, A, upper, lower,
+                 np.zeros(n1 + m, dtype=np.int32), eps_prox=_DAQP_PROX)
+    if x is None:  # HiGHS confirms an empty set too (a thin set can look empty to DAQP)
+        return False, None
     scale = max(1.0, float(np.abs(e).max()))
     radius = float(x[-1])
     residual = float((A @ x - e).max())
-    if radius < -1e-9 * scale or residual > 1e-9 * scale:
+    # DAQP's LP iterations stop on feasibility, not on a duality gap: on thin sets they
+    # can stop far from the optimum, so only clearly thick balls are taken from them.
+    if radius < 1e-6 * scale or residual > 1e-9 * scale:
         return False, None
-    return True, Ball(x[:n].copy(), max(radius, 0.0))
+    return True, Ball(x[:n].copy(), radius)
 
 
 VERTEX_DIM_LIMIT = 6  # vertex enumeration (qhull) is used up to this dimension
@@ -232,11 +235,10 @@ def facet_rows(E: FloatArray, e: FloatArray, center: FloatArray, radius: float,
     remaining rows). A row i it keeps holds a point y of the moved polytope to DAQP's
     tolerance ``tau``, so ``y + delta E_i`` lies on its own hyperplane with slack at
     least ``delta (1 - cos phi_ij) - tau`` on every other row j: a facet, unless some
-    row is at an angle with ``1 - cos phi < 2 tau / delta`` (under half a degree).
-    Those near-parallel rows are decided by a least-distance program (a point of the
-    hyperplane with clearance ``tol``, as in `facet_point`). Weakly redundant rows
-    (their hyperplane touches only a lower-dimensional face) and facets narrower than
-    about ``delta`` are dropped.
+    row is at an angle with ``1 - cos phi < 2 tau / delta`` (under half a degree at
+    delta = 10 tol). Those near-parallel rows, and the rows redundant only in the moved
+    polytope (a second `minrep`, unmoved: narrow facets and weakly redundant rows), are
+    decided by `facet_point` (a point of the hyperplane with clearance ``tol``).
     """
     slack = e - E @ center
     delta = min(_SHRINK * tol, 0.5 * radius)
@@ -253,13 +255,19 @@ def facet_rows(E: FloatArray, e: FloatArray, center: FloatArray, radius: float,
     redundant = duplicate.copy()
     redundant[~duplicate] = daqp.minrep(np.ascontiguousarray(E[~duplicate]),
                                         (slack[~duplicate] - delta) / unit) == 1
-    LP.count += 1
+    # Rows redundant only once moved in are narrow facets or weakly redundant rows:
+    # decided one by one below, so no facet wider than tol is dropped.
+    unsure = np.zeros(len(e), dtype=bool)
+    unsure[~duplicate] = daqp.minrep(np.ascontiguousarray(E[~duplicate]),
+                                     slack[~duplicate] / unit) == 0
+    unsure &= redundant
+    LP.count += 2
     keep = ~test | ~redundant
     # A row parallel to a kept row needs no test: a tighter one would have made the kept
     # row redundant, so its slack on the kept row's hyperplane is above tol.
     near = np.zeros(len(e), dtype=bool)
     near[first[~parallel & ~duplicate[second]]] = True
-    for row in np.flatnonzero(test & ~redundant & near):
+    for row in np.flatnonzero(test & ((~redundant & near) | unsure)):
         keep[row] = facet_point(E, e, center, 0.0, int(row), tol) is not None
     return np.asarray(keep)
 

@@ -646,7 +646,7 @@ class _Explorer:
             return self.cache[active]
         if region is not None:
             law = np.hstack([region.K, region.k[:, None]])
-            key = np.round(law / max(1.0, float(np.abs(law).max())), 9).tobytes()
+            key = (np.round(law / max(1.0, float(np.abs(law).max())), 9) + 0.0).tobytes()
             same_law = self.by_law.setdefault(key, [])
             twin = next((r for r in same_law if r.contains(region.center, -self.tol)), None)
             if twin is not None:
@@ -679,12 +679,15 @@ class _Explorer:
             return  # crossed from the other side already
         self.graph_steps += 1
         regions: list[CriticalRegion] = []
-        for candidate in self._neighbours(region, row):
+        for number, candidate in enumerate(self._neighbours(region, row)):
             found = self._lookup(candidate)
             if found is None:
                 continue
-            twin = found.row_of(-region.E[row], -region.e[row], self.tol)
-            if twin is not None:  # the neighbour across has this facet: a regular step
+            # S + {j} (S - {j} across a dual facet) shares this whole facet when it has
+            # it reversed: a regular step. A swap may hold only part of it.
+            twin = found.row_of(-region.E[row], -region.e[row], self.tol) if number == 0 \
+                else None
+            if twin is not None:
                 self.crossed.setdefault(id(found), set()).add(twin)
                 return
             regions.append(found)
