@@ -135,14 +135,19 @@ def chebyshev_ball(E: FloatArray, e: FloatArray) -> Ball | None:
     norms = np.linalg.norm(E, axis=1)
     A = np.hstack([E, norms[:, None]])
     decided, ball = _chebyshev_daqp(A, e)
-    if decided:
-        return ball
+    return ball if decided else _chebyshev_highs(A, e)
+
+
+def _chebyshev_highs(A: FloatArray, e: FloatArray, A_eq: FloatArray | None = None,
+                     b_eq: FloatArray | None = None) -> Ball | None:
+    """Maximise r s.t. ``A [x; r] <= e`` (and ``A_eq [x; r] = b_eq``), ``0 <= r <= cap``."""
+    n = A.shape[1] - 1
     c = np.zeros(n + 1)
     c[-1] = -1.0
     lower = np.full(n + 1, -_INF)
     upper = np.full(n + 1, _INF)
     lower[-1], upper[-1] = 0.0, _RADIUS_CAP
-    status, x = LP.solve(c, A, e, lower=lower, upper=upper)
+    status, x = LP.solve(c, A, e, lower=lower, upper=upper, A_eq=A_eq, b_eq=b_eq)
     if status != OPTIMAL:
         return None
     return Ball(np.asarray(x[:n]), float(x[-1]))
@@ -336,20 +341,12 @@ def _facet_point_daqp(E: FloatArray, slack: FloatArray, margin: FloatArray,
 def _facet_point_highs(E: FloatArray, e: FloatArray, row: int,
                        tol: float) -> FloatArray | None:
     """Return the Chebyshev centre of the facet within its hyperplane if its radius > tol."""
-    m, d = E.shape
-    others = np.flatnonzero(np.arange(m) != row)
+    others = np.flatnonzero(np.arange(len(e)) != row)
     proj = E[others] - np.outer(E[others] @ E[row], E[row])
-    c = np.zeros(d + 1)
-    c[-1] = -1.0
-    lower = np.full(d + 1, -_INF)
-    upper = np.full(d + 1, _INF)
-    lower[-1], upper[-1] = 0.0, _RADIUS_CAP
-    status, x = LP.solve(c, np.hstack([E[others], np.linalg.norm(proj, axis=1)[:, None]]),
-                         e[others], lower=lower, upper=upper,
-                         A_eq=np.append(E[row], 0.0)[None, :], b_eq=np.array([e[row]]))
-    if status == OPTIMAL and x[-1] > tol:
-        return np.asarray(x[:d])
-    return None
+    ball = _chebyshev_highs(np.hstack([E[others], np.linalg.norm(proj, axis=1)[:, None]]),
+                            e[others], A_eq=np.append(E[row], 0.0)[None, :],
+                            b_eq=np.array([e[row]]))
+    return ball.center if ball is not None and ball.radius > tol else None
 
 
 def zonotope_hrep(center: FloatArray, generators: FloatArray) -> tuple[FloatArray, FloatArray]:
