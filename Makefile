@@ -21,7 +21,8 @@ demo: $(STAMP)
 	$(BIN)/empc-gen build examples/paper.toml -o build/demo/controller
 	$(BIN)/empc-gen sim examples/paper.toml -o build/demo/flight
 	$(BIN)/empc-gen sim examples/paper_fixed.toml -o build/demo/flight_fixed
-	@echo "C controller: build/demo/controller/  flight report: build/demo/flight/metrics.json  plots: build/demo/flight/*.png  (fixed point: build/demo/flight_fixed/)"
+	$(BIN)/empc-gen sim examples/paper_offset_free.toml -o build/demo/flight_offset_free
+	@echo "C controller: build/demo/controller/  flight report: build/demo/flight/metrics.json  plots: build/demo/flight/*.png  (fixed point: build/demo/flight_fixed/, offset-free: build/demo/flight_offset_free/)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -36,6 +37,7 @@ clean:
 bench: $(STAMP)
 	$(BIN)/python bench/offline.py
 	$(BIN)/python bench/sweep.py
+	$(BIN)/python bench/offset_free.py
 	$(BIN)/python bench/online_host.py
 	$(BIN)/python bench/cortex_m.py
 

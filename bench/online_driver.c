@@ -74,6 +74,7 @@ typedef struct {
     float z32[EMPC_N_Z];
     double z64[EMPC_N_Z];
     empc_command_t command;
+    empc_state_t ctl;    /* empc_step's state (the paper's spec: the last command only) */
     int status, iterations;
 } bench_t;
 
@@ -140,7 +141,7 @@ static void m_empc_solve(bench_t *b, int i)
 
 static void m_empc_step(bench_t *b, int i)
 {
-    b->status = empc_step(b->pos32 + 2 * i, b->vel32 + 2 * i, b->yaw32[i],
+    b->status = empc_step(&b->ctl, b->pos32 + 2 * i, b->vel32 + 2 * i, b->yaw32[i],
                           b->ref32 + (size_t)i * b->nref, &b->command);
 }
 
@@ -359,6 +360,7 @@ int main(int argc, char **argv)
     b->state = read_doubles(in, (size_t)b->n * 4);
     b->yaw = read_doubles(in, (size_t)b->n);
     fclose(in);
+    empc_init(&b->ctl);
 
     b->theta32 = alloc((size_t)b->n * b->nt, sizeof(float));
     b->ref32 = alloc((size_t)b->n * b->nref, sizeof(float));

@@ -13,6 +13,7 @@ import os
 import subprocess
 import sys
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -47,12 +48,23 @@ class Command:
     thrust: float
 
 
+@dataclass(frozen=True)
+class State:
+    """``<name>_state_t`` in SI units: the command sent last, the estimate, primed."""
+
+    command: FloatArray
+    velocity: FloatArray | None
+    disturbance: FloatArray | None
+    primed: bool
+
+
 class Controller:
-    """The compiled controller: ``solve(theta)`` and ``step(...)`` on numpy arrays.
+    """The compiled controller: ``solve(theta)``, ``init()`` and ``step(...)`` on numpy arrays.
 
     Arguments and results are float arrays in SI units for every real type: a fixed-point
     build's values are converted at the boundary with the formats of ``report["api_q"]``
-    (round to nearest, saturated to +-(2^31 - 1); NaN becomes 0).
+    (round to nearest, saturated to +-(2^31 - 1); NaN becomes 0). The controller owns one
+    ``<name>_state_t``, initialised on construction and by `init`.
     """
 
     def __init__(self, lib: Any, ffi: Any, report: dict[str, Any], directory: Path) -> None:
@@ -60,12 +72,31 @@ class Controller:
         name = report["name"]
         self._solve = getattr(lib, f"{name}_solve")
         self._step = getattr(lib, f"{name}_step")
+        self._init = getattr(lib, f"{name}_init")
         self._real = f"{name}_real_t"
         self.n_theta, self.n_z = int(report["n_theta"]), int(report["n_z"])
-        self.n_ref = self.n_theta - 4
+        self.n_ref = int(report["n_ref"])
+        self.has_disturbance = report["disturbance"] is not None
         self.real = str(report["real"])
         self.dtype = {"float32": np.float32, "float64": np.float64}.get(self.real, np.int32)
         self.api_q: dict[str, int] = dict(report.get("api_q", {}))
+        self._state = ffi.new(f"{name}_state_t *")
+        self.init()
+
+    def init(self) -> None:
+        """``<name>_init`` on the controller's state."""
+        self._init(self._state)
+
+    def state(self) -> State:
+        """Return the controller's state in SI units."""
+        s = self._state
+        return State(command=self.from_c(s.command, "accel"),
+                     velocity=self.from_c(s.velocity, "velocity") if self.has_disturbance
+                     else None,
+                     disturbance=self.from_c(s.disturbance, "disturbance")
+                     if self.has_disturbance
+                     else None,
+                     primed=bool(s.primed))
 
     def to_c(self, values: Any, quantity: str) -> NDArray[Any]:
         """Return values as the C type holds them (fixed point: round(x 2^q), saturated)."""
@@ -90,11 +121,35 @@ class Controller:
         status = self._solve(self._array(theta, self.n_theta, "theta", "theta"), z)
         return int(status), self.from_c(z, "z")
 
+    def reference_window(self, segments: Sequence[tuple[Any, float]], t: float) -> tuple[
+            int, FloatArray]:
+        """Return (status, reference) from ``<name>_reference_window`` (floating builds).
+
+        ``segments`` is ``[(points (2, k + 1), duration_s), ...]`` as
+        `empc_gen.reference.Trajectory.from_points` takes it; the result has the layout
+        ``step`` takes (x row, then y row).
+        """
+        if self.real == "fixed":
+            raise BuildError("reference_window is generated for floating-point builds only")
+        name = self.report["name"]
+        c_segments = self._ffi.new(f"{name}_segment_t[{max(len(segments), 1)}]")
+        for c_seg, (points, duration) in zip(c_segments, segments, strict=False):
+            points = np.asarray(points, dtype=float)
+            c_seg.degree = points.shape[1] - 1
+            c_seg.duration_s = float(duration)
+            for axis in range(2):
+                for j, value in enumerate(points[axis][:self.n_ref // 2]):
+                    c_seg.points[axis][j] = float(value)
+        out = self._ffi.new(f"{self._real}[{self.n_ref}]")
+        status = getattr(self._lib, f"{name}_reference_window")(c_segments, len(segments),
+                                                                float(t), out)
+        return int(status), np.array(list(out), dtype=float)
+
     def step(self, position: Any, velocity: Any, yaw: float, reference: Any) -> Command:
-        """Return the `Command` from ``<name>_step``."""
+        """Return the `Command` from ``<name>_step`` (which updates the state)."""
         command = self._ffi.new(f"{self.report['name']}_command_t *")
         yaw_c = self.to_c([yaw], "yaw")[0]
-        status = self._step(self._array(position, 2, "position", "position"),
+        status = self._step(self._state, self._array(position, 2, "position", "position"),
                             self._array(velocity, 2, "velocity", "velocity"),
                             float(yaw_c) if self.real != "fixed" else int(yaw_c),
                             self._array(reference, self.n_ref, "reference", "reference"),
@@ -124,7 +179,8 @@ def load(directory: str | Path, *, extra_cflags: list[str] | None = None) -> Con
     try:
         report = json.loads((directory / "report.json").read_text())
         name = report["name"]
-        declarations = cdef(name, report["real"], int(report["n_theta"]), int(report["n_z"]))
+        declarations = cdef(name, report["real"], int(report["n_theta"]), int(report["n_z"]),
+                            int(report["n_ref"]), report["disturbance"] is not None)
     except (OSError, ValueError, KeyError) as exc:
         raise BuildError(f"{directory}: not a build directory ({exc})") from None
     sources = [directory / f"{name}.c", directory / f"{name}_data.c"]

@@ -146,12 +146,18 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 def _cmd_sim(args: argparse.Namespace) -> int:
     from empc_gen.build import load
-    from empc_gen.sim.flight import fly, metrics, write_report
+    from empc_gen.sim.flight import fly, metrics, reference_excess, write_report
     from empc_gen.sim.scenario import load_scenario
 
     target = require_fresh_directory(args.output, force=args.force)
     scenario = load_scenario(args.spec)
     spec, solution = _solve(args)
+    _, excesses = reference_excess(spec, scenario)
+    for excess in excesses:  # say it before flying, not 2 m off after
+        _progress(f"warning: the reference asks a{excess.axis} = {excess.accel_mps2:.3g} m/s^2 "
+                  f"at t = {excess.t_s:.2f} s, beyond {excess.limit_mps2:.3g} (the bounds"
+                  + (" less the disturbance bound" if spec.disturbance is not None else "")
+                  + "): it will lag there")
     tree = build_tree(solution, spec)
     staging = staging_directory(target)
     try:
@@ -166,8 +172,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         shutil.rmtree(staging, ignore_errors=True)
         raise
     install_directory(staging, target)
-    for key in ("settle_time_s", "tracking_rms_m", "end_peak_error_m", "final_error_m",
-                "max_roll_cmd_rad", "max_pitch_cmd_rad", "max_accel_cmd_mps2", "status_counts"):
+    for key in ("settle_time_s", "tracking_rms_m", "steady_rms_m", "end_peak_error_m",
+                "final_error_m", "max_roll_cmd_rad", "max_pitch_cmd_rad", "max_accel_cmd_mps2",
+                "reference_accel_max_mps2", "status_counts"):
         print(f"{key}: {figures[key]}")
     print(f"wrote {target}/: {', '.join(p.name for p in written)} and controller/")
     return 0

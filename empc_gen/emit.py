@@ -10,6 +10,7 @@ written exactly and reproducibly: float32 tables as ``%.9g`` of the float32 valu
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -20,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from empc_gen import __version__, fixed
+from empc_gen import __version__, bezier, estimator, fixed
 from empc_gen.errors import BuildError
 from empc_gen.solve import Solution
 from empc_gen.spec import Spec
@@ -195,7 +196,13 @@ def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
         "step_libm_calls": ([] if real == "fixed"   # gcc may fuse sin and cos to sincos
                             else ["sin", "cos", "sqrt", "asin", "atan"]),
         "status_codes": {"OK": 0, "ERR_NONFINITE": -1, "ERR_DOMAIN": -2,
-                         "ERR_UNAVAILABLE": -3},
+                         "ERR_UNAVAILABLE": -3,
+                         **({"ERR_ARGUMENT": -4} if real != "fixed" else {})},
+        "n_ref": 2 * (spec.mpc.reference_degree + 1), "horizon_s": spec.mpc.horizon_s,
+        "disturbance": None if (observer := estimator.gains(spec)) is None else {
+            "bound_mps2": list(observer.bound), "step_s": observer.dt,
+            "pole": observer.pole, "velocity_gain": observer.velocity_gain,
+            "disturbance_gain": observer.disturbance_gain},
     }
 
 
@@ -215,6 +222,7 @@ def render_files(tree: SearchTree, spec: Spec,
     lay = layout(tree)
     info = report(tree, spec, lay)
     box = tree.uniform_box()
+    observer = estimator.gains(spec)
     if real == "fixed":
         if solution is None:
             raise BuildError("a fixed-point build needs the solution (for its error bound)")
@@ -235,6 +243,8 @@ def render_files(tree: SearchTree, spec: Spec,
         "theta_box": c_real(box, real) if box is not None else None,
         "mass": c_real(spec.vehicle.mass_kg, real), "gravity": c_real(spec.vehicle.gravity, real),
         "velocity_gain": c_real(spec.mpc.horizon_s / spec.mpc.degree, real),
+        **({"dt_c": c_real(observer.dt, real), "l1_c": c_real(observer.velocity_gain, real),
+            "l2_c": c_real(observer.disturbance_gain, real)} if observer else {}),
         "theta_lb": reals(tree.theta_lb), "theta_ub": reals(tree.theta_ub),
         "domain": matrix(np.hstack([tree.D, tree.d[:, None]])) if len(tree.d) else [],
         "planes": matrix(lay.planes),
@@ -242,15 +252,35 @@ def render_files(tree: SearchTree, spec: Spec,
         "map_reduce": [matrix(R) for R, _ in lay.maps],
         "map_lift": [matrix(lift) for _, lift in lay.maps],
         "accel_lo": reals(spec.mpc.accel_min), "accel_hi": reals(spec.mpc.accel_max),
+        **_window_context(spec, real),
     }
     return _files(tree, spec, info, "controller.c.j2", context)
+
+
+def _window_context(spec: Spec, real: str) -> dict[str, Any]:
+    """Return the constants of ``<name>_reference_window`` (degree m of the reference)."""
+    degree = spec.mpc.reference_degree
+    nodes, weights = np.polynomial.legendre.leggauss(degree + 1)
+    return {
+        "horizon_c": c_real(spec.mpc.horizon_s, real),
+        "gl_node": _reals((nodes + 1) / 2, real), "gl_weight": _reals(weights / 2, real),
+        "binomial": _reals([math.comb(degree, j) for j in range(degree + 1)], real),
+        "gram_inv": [_reals(row, real)
+                     for row in np.linalg.inv(bezier.bernstein_gram(degree))],
+    }
 
 
 def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
                     info: dict[str, Any]) -> dict[str, Any]:
     """Return what the templates receive for every real type: names, sizes, tree indices."""
     name = spec.name
+    observer = estimator.gains(spec)
     return {
+        "disturbance": observer is not None, "rate_hz": f"{spec.codegen.rate_hz:g}",
+        "bandwidth_hz": (f"{spec.disturbance.bandwidth_hz:g}"
+                         if spec.disturbance is not None else ""),
+        "pole": f"{observer.pole:.6g}" if observer else "", "dt": f"{observer.dt:g}"
+        if observer else "",
         "name": name, "NAME": name.upper(), "version": __version__,
         "source": Path(spec.source).name, "outputs": tree.outputs,
         "ref_t": lay.ref_type, "plane_t": lay.plane_type, "n_maps": len(lay.maps),
@@ -268,7 +298,8 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "block_theta": [[str(int(v)) for v in b.theta_index] for b in tree.blocks],
         "block_out": [[str(int(v)) for v in b.out_index] for b in tree.blocks],
         "block_map": [str(v) for v in lay.block_map],
-        "move": tree.move.start,
+        "move": tree.move.start, "ref_degree": spec.mpc.reference_degree,
+        "horizon_s": f"{spec.mpc.horizon_s:g}",
     }
 
 
@@ -284,6 +315,7 @@ def _fixed_context(plan: fixed.FixedPlan, box: float | None) -> dict[str, Any]:
 
     return {
         "fixed": True, "c_type": C_TYPES["fixed"], "q": plan.q,
+        "estimator": tab["estimator"],
         "shifts": plan.report["shifts"],
         "theta_box": str(tab["box"]) if box is not None else None,
         "theta_lb": ints(tab["theta_lb"]), "theta_ub": ints(tab["theta_ub"]),
@@ -316,10 +348,10 @@ def _files(tree: SearchTree, spec: Spec, info: dict[str, Any], controller: str,
     }
 
 
-def cdef(name: str, real: str, n_theta: int, n_z: int) -> str:
+def cdef(name: str, real: str, n_theta: int, n_z: int, n_ref: int, disturbance: bool) -> str:
     """Return the cffi declarations of a build's API (rendered from cdef.h.j2)."""
     return render("cdef.h.j2", name=name, c_type=C_TYPES[real], n_theta=n_theta, n_z=n_z,
-                  n_ref=n_theta - 4)
+                  n_ref=n_ref, disturbance=disturbance, real=real)
 
 
 def require_fresh_directory(directory: str | Path, *, force: bool = False) -> Path:

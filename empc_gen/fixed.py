@@ -66,6 +66,7 @@ from typing import Any
 
 import numpy as np
 
+from empc_gen import estimator
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
 from empc_gen.polytope import INFEASIBLE, LP, OPTIMAL
@@ -124,16 +125,22 @@ def quantise(values: Any, q: int) -> tuple[np.ndarray, FloatArray]:
 def theta_axes(spec: Spec, n_theta: int) -> tuple[np.ndarray, np.ndarray]:
     """Return (axis of each parameter, the parameter each is taken relative to).
 
-    theta = [reference x (m+1), reference y (m+1), lam_x0, lam_x1, lam_y0, lam_y1]: every
-    parameter of an axis is taken relative to that axis's position lam_0 (the anchor,
-    which keeps its own value).
+    theta = [reference x (m+1), reference y (m+1), lam_x0, lam_x1, lam_y0, lam_y1(, dx,
+    dy)]: every position of an axis is taken relative to that axis's position lam_0 (the
+    anchor, which keeps its own value); the disturbance estimate, an acceleration, is its
+    own anchor (it does not move with the vehicle).
     """
     n_ref = spec.mpc.reference_degree + 1
+    n_positions = N_AXES * (n_ref + 2)
     axis = np.empty(n_theta, dtype=np.int64)
+    anchor = np.empty(n_theta, dtype=np.int64)
     for i in range(n_theta):
+        if i >= n_positions:                      # d: relative to nothing
+            axis[i], anchor[i] = i - n_positions, i
+            continue
         axis[i] = i // n_ref if i < N_AXES * n_ref else (i - N_AXES * n_ref) // 2
-    anchors = N_AXES * n_ref + 2 * np.arange(N_AXES)
-    return axis, anchors[axis]
+        anchor[i] = N_AXES * n_ref + 2 * axis[i]
+    return axis, anchor
 
 
 def relative_transform(spec: Spec, n_theta: int) -> FloatArray:
@@ -559,6 +566,7 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
                       "wrong_leaf": wrong_leaf.tolist(), "lipschitz": lipschitz.tolist(),
                       "law_evaluation": law_eval.tolist(), "lam1_m": float(e_lam1)},
         }
+    observer = estimator_constants(spec, q_theta)
     cordic = _cordic_constants(spec, accel)
     attitude = _attitude_bound(cordic, spec, accel)
     worst_accel = max(v["step_first_move_mps2"] for v in bounds.values())
@@ -566,7 +574,7 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
         "theta": q_theta, "z": q_z, "rho": q_rho, "plane_sum": q_s, "domain_sum": q_ds,
         "out": q_out, "map_reduce": q_R, "map_lift": q_L, "plane_a": q_a, "plane_b": q_b,
         "law_K": q_K, "law_k": q_k, "domain_D": q_D, "domain_d": q_d, "velocity_gain": q_g,
-        "api": API_Q, **cordic["q"]}
+        "api": API_Q, **cordic["q"], **(observer["q"] if observer else {})}
     tables = {
         "map_reduce": [r for r, _ in reduce_q], "map_lift": [m for m, _ in lift_q],
         "planes": np.hstack([a_q, b_q[:, None]]),
@@ -579,11 +587,13 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
         "theta_ub": quantise(tree.theta_ub, q_theta)[0],
         "velocity_max": min(INT32_MAX, math.floor(2.0 * box / gain * 2.0**q_theta)),
         **cordic["tables"],
+        "estimator": observer["tables"] if observer else None,
     }
     report = {
         "api_q": {"theta": q_theta, "position": q_theta, "velocity": q_theta,
                   "reference": q_theta, "z": q_z, "yaw": API_Q, "accel": API_Q,
-                  "roll": API_Q, "pitch": API_Q, "thrust": API_Q},
+                  "roll": API_Q, "pitch": API_Q, "thrust": API_Q,
+                  **({"disturbance": q_theta} if observer else {})},
         "q_formats": q,
         "shifts": shifts,
         "accumulators": {
@@ -619,10 +629,52 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
             "attitude_vs_float64_rad": attitude["angle"] + worst_accel * math.sqrt(2)
             / spec.vehicle.gravity,
             "thrust_relative": attitude["thrust_relative"],
+            **({"estimator": observer["bound"]} if observer else {}),
             "derivation": "empc_gen/fixed.py (module docstring)",
         },
     }
     return FixedPlan(q=q, tables=tables, report=report)
+
+
+def estimator_constants(spec: Spec, q_theta: int) -> dict[str, Any] | None:
+    """Return the fixed-point estimator's formats, integers and per-step rounding bound.
+
+    The constants (`empc_gen.estimator.gains`) have 24 significant bits, so each is exact
+    in its Q format (Q31 for |c| < 1 down to Q28 for |c| < 8); v^ and d^ live in the
+    theta format. Each step rounds three products (1/2 ulp each): the prediction
+    ``dt (u + d^)``, ``l1 e`` and ``l2 e``, and converts the sent command (exact when
+    q_theta >= 16). Against the same observer in exact arithmetic on the same inputs,
+    one step moves d^ by at most ``(1 + l2) ulp / 2`` plus the prediction's rounding
+    times l2, and v^ by ``(1 + l1) ulp / 2``. These per-step errors are not damped by the
+    estimator alone: with ``u = x''(0) - d^`` the prediction does not depend on d^, so d^
+    is corrected only through the plant (the measured velocity). The bound on the law
+    that ``step_first_move_mps2`` states holds at the C's own d^.
+    """
+    observer = estimator.gains(spec)
+    if observer is None:
+        return None
+    q: dict[str, int] = {}
+    ints: dict[str, int] = {}
+    for key, value in (("step", observer.dt), ("l1", observer.velocity_gain),
+                       ("l2", observer.disturbance_gain)):
+        q[f"estimator_{key}"] = coef_q(value)
+        integer, error = quantise([value], q[f"estimator_{key}"])
+        if error[0] != 0.0:
+            raise BuildError(f"estimator constant {key} = {value!r} is not exact in "
+                             f"Q{q[f'estimator_{key}']}")
+        ints[key] = int(integer[0])
+    ulp = 2.0**-q_theta
+    convert = 0.0 if q_theta >= API_Q else 0.5 * ulp
+    predicted = 0.5 * ulp + observer.dt * convert
+    bound = {
+        "per_step_disturbance_mps2": 0.5 * ulp + observer.disturbance_gain * predicted,
+        "per_step_velocity_mps": 0.5 * ulp + (1 + observer.velocity_gain) * predicted,
+        "statement": "rounding per step against the same observer in exact arithmetic "
+                     "(constants exact); not damped by the estimator itself (u = x''(0) - "
+                     "d makes the prediction independent of d), so over k steps at most k "
+                     "times this, until the plant's measured velocity corrects it",
+    }
+    return {"q": q, "tables": ints, "bound": bound}
 
 
 def _check_shifts(shifts: dict[str, dict[str, Any]], has_domain: bool) -> None:

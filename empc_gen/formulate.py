@@ -156,7 +156,8 @@ def known_points(position: float, velocity: float, degree: int, horizon_s: float
                                        check_finite=False))
 
 
-def theta_from(state: FloatArray, reference_points: FloatArray, spec: Spec) -> FloatArray:
+def theta_from(state: FloatArray, reference_points: FloatArray, spec: Spec,
+               disturbance: FloatArray | None = None) -> FloatArray:
     """Build theta from the initial state and the reference control points of the horizon.
 
     Parameters
@@ -167,11 +168,14 @@ def theta_from(state: FloatArray, reference_points: FloatArray, spec: Spec) -> F
         Lam0: the reference's control points over the horizon, x row then y row (eq. 20).
     spec : Spec
         Gives the degrees and the horizon.
+    disturbance : array_like, shape (2,), optional
+        The disturbance estimate ``[dx, dy]`` (m/s^2), appended when the spec has
+        ``[disturbance]`` (zero if not given).
 
     Returns
     -------
-    ndarray, shape (2 (m + 1) + 4,)
-        ``[Lam0_x, Lam0_y, lam_x0, lam_x1, lam_y0, lam_y1]``.
+    ndarray, shape (2 (m + 1) + 4,), or (2 (m + 1) + 6,) with ``[disturbance]``
+        ``[Lam0_x, Lam0_y, lam_x0, lam_x1, lam_y0, lam_y1(, dx, dy)]``.
     """
     mpc = spec.mpc
     state = np.asarray(state, dtype=float).reshape(-1)
@@ -184,15 +188,19 @@ def theta_from(state: FloatArray, reference_points: FloatArray, spec: Spec) -> F
             f"got {ref.size}")
     known = [known_points(state[axis], state[N_AXES + axis], mpc.degree, mpc.horizon_s)
              for axis in range(N_AXES)]
-    return np.concatenate([ref, *known])
+    if spec.disturbance is None:
+        return np.concatenate([ref, *known])
+    d = np.zeros(N_AXES) if disturbance is None else np.asarray(disturbance, dtype=float)
+    return np.concatenate([ref, *known, d.reshape(N_AXES)])
 
 
 def split_theta(theta: FloatArray, spec: Spec) -> tuple[FloatArray, FloatArray]:
-    """Split theta into (Lam0 of shape (2, m + 1), Lam1 of shape (2, 2))."""
+    """Split theta into (Lam0 of shape (2, m + 1), Lam1 of shape (2, 2)); d is left out."""
     n_ref = spec.mpc.reference_degree + 1
     theta = np.asarray(theta, dtype=float)
+    end = N_AXES * (n_ref + N_KNOWN)
     return (theta[: N_AXES * n_ref].reshape(N_AXES, n_ref),
-            theta[N_AXES * n_ref:].reshape(N_AXES, N_KNOWN))
+            theta[N_AXES * n_ref:end].reshape(N_AXES, N_KNOWN))
 
 
 def control_points(theta: FloatArray, z: FloatArray, spec: Spec) -> FloatArray:
@@ -219,7 +227,12 @@ class AxisCost:
 
 
 def axis_cost(spec: Spec, axis: int) -> AxisCost:
-    """Return the cost matrices of one axis (eq. 21-24) for the weights of that axis."""
+    """Return the cost matrices of one axis (eq. 21-24) for the weights of that axis.
+
+    With ``acceleration_cost = "deviation"`` R weighs ``x'' - w''``: the cost gains the
+    cross term ``-2 r Lam0^T V_w^T T_R' V lam`` (T_R' the second-derivative Gram of the
+    degree-m and degree-n monomials), so F does and H does not change.
+    """
     mpc = spec.mpc
     n, m, T = mpc.degree, mpc.reference_degree, mpc.horizon_s
     p, q, r = mpc.P[axis], mpc.Q[axis], mpc.R[axis]
@@ -229,8 +242,10 @@ def axis_cost(spec: Spec, axis: int) -> AxisCost:
     T_R = bezier.integral_gram(n, n, T, derivative=2)
     T_P_ref = bezier.terminal_gram(m, n)
     T_Q_ref = bezier.integral_gram(m, n, T)
-    return AxisCost(H=V.T @ (p * T_P + q * T_Q + r * T_R) @ V,
-                    F=Vw.T @ (p * T_P_ref + q * T_Q_ref) @ V)
+    cross = p * T_P_ref + q * T_Q_ref
+    if mpc.acceleration_cost == "deviation":
+        cross = cross + r * bezier.integral_gram(m, n, T, derivative=2)
+    return AxisCost(H=V.T @ (p * T_P + q * T_Q + r * T_R) @ V, F=Vw.T @ cross @ V)
 
 
 def acceleration_rows(spec: Spec) -> FloatArray:
@@ -239,6 +254,33 @@ def acceleration_rows(spec: Spec) -> FloatArray:
     V = bezier.weight_matrix(mpc.degree)
     return np.vstack([bezier.monomial_row(t, mpc.horizon_s, mpc.degree, 2) @ V
                       for t in mpc.check_times_s])
+
+
+def hull_rows(spec: Spec) -> FloatArray:
+    """Return the control points of the acceleration Bezier as rows over lam, (n - 1, n + 1).
+
+    ``x''`` is a degree n - 2 Bezier with points ``n (n - 1) / T^2 (lam_{k+2} - 2 lam_{k+1}
+    + lam_k)``; it lies in their convex hull, so bounding them bounds x'' on all of [0, T].
+    The first is the acceleration at t = 0 (a Bezier interpolates its end points).
+    """
+    n, T = spec.mpc.degree, spec.mpc.horizon_s
+    rows = np.zeros((n - 1, n + 1))
+    for k in range(n - 1):
+        rows[k, k:k + 3] = np.array([1.0, -2.0, 1.0]) * n * (n - 1) / T**2
+    return rows
+
+
+def constraint_rows(spec: Spec) -> tuple[FloatArray, tuple[str, ...]]:
+    """Return the bounded acceleration rows over lam and what each is.
+
+    ``[mpc] constraints``: the check times (eq. 28) or the hull's control points; the
+    first row is the acceleration at t = 0 either way (the first move).
+    """
+    if spec.mpc.constraints == "hull":
+        rows = hull_rows(spec)
+        return rows, tuple(f"c{k}" for k in range(len(rows)))
+    return acceleration_rows(spec), tuple(f"t{i + 1}={t:g}s"
+                                          for i, t in enumerate(spec.mpc.check_times_s))
 
 
 def relative_domain_rows(spec: Spec) -> tuple[FloatArray, FloatArray]:
@@ -296,30 +338,43 @@ def formulate(spec: Spec) -> MPQP:
         F[zs, ref_cols] = -2.0 * cost.F[:, N_KNOWN:].T              # -2 F2^T Lam0
         F[zs, known_cols] = 2.0 * cost.H[N_KNOWN:, :N_KNOWN]        # 2 H21 Lam1
 
-    accel = acceleration_rows(spec)
+    # With [disturbance], theta ends with d = [dx, dy]: x'' = u + d, and the bounds hold
+    # the command u = x'' - d, so d enters the constraints only (eq. 36 otherwise).
+    n_d = N_AXES if spec.disturbance is not None else 0
+    if n_d:
+        F = np.hstack([F, np.zeros((n_z, n_d))])
+    accel, labels = constraint_rows(spec)
     rows_A, rows_b, rows_B, names = [], [], [], []
     for sign, bound in ((1.0, mpc.accel_max), (-1.0, mpc.accel_min)):
-        for i, t in enumerate(mpc.check_times_s):
+        for i, label in enumerate(labels):
             for axis in range(N_AXES):
                 a_row = np.zeros(n_z)
-                b_row = np.zeros(n_theta)
+                b_row = np.zeros(n_theta + n_d)
                 a_row[axis * n_free:(axis + 1) * n_free] = sign * accel[i, N_KNOWN:]
                 known = N_AXES * n_ref + axis * N_KNOWN
                 b_row[known:known + N_KNOWN] = -sign * accel[i, :N_KNOWN]
+                if n_d:
+                    b_row[n_theta + axis] = sign
                 rows_A.append(a_row)
                 rows_B.append(b_row)
                 rows_b.append(sign * bound[axis])
-                names.append(f"a{AXES[axis]}(t{i + 1}={t:g}s) {'<=' if sign > 0 else '>='} "
-                             f"{bound[axis]:g}")
+                command = f"a{AXES[axis]}({label})" + (f" - d{AXES[axis]}" if n_d else "")
+                names.append(f"{command} {'<=' if sign > 0 else '>='} {bound[axis]:g}")
     box = spec.domain.theta_box
     D, d = relative_domain_rows(spec)
     theta_names = ([f"Lam0_{a}{k}" for a in AXES for k in range(n_ref)]
                    + [f"lam_{a}{k}" for a in AXES for k in range(N_KNOWN)])
+    lb, ub = np.full(n_theta, -box), np.full(n_theta, box)
+    if spec.disturbance is not None:
+        theta_names += [f"d{a}" for a in AXES]
+        bound_d = np.array(spec.disturbance.bound_mps2)
+        lb, ub = np.concatenate([lb, -bound_d]), np.concatenate([ub, bound_d])
+        D = np.hstack([D, np.zeros((len(d), n_d))])
     z_names = [f"lam_{a}{k}" for a in AXES for k in range(N_KNOWN, n + 1)]
     mpqp = MPQP(H=H, f=np.zeros(n_z), F=F, A=np.array(rows_A), b=np.array(rows_b),
-                B=np.array(rows_B), theta_lb=np.full(n_theta, -box),
-                theta_ub=np.full(n_theta, box), D=D, d=d, theta_names=tuple(theta_names),
-                z_names=tuple(z_names), constraint_names=tuple(names))
+                B=np.array(rows_B), theta_lb=lb, theta_ub=ub, D=D, d=d,
+                theta_names=tuple(theta_names), z_names=tuple(z_names),
+                constraint_names=tuple(names))
     eigenvalues = np.linalg.eigvalsh(mpqp.H)
     if eigenvalues[0] <= 1e-12 * max(1.0, eigenvalues[-1]):
         raise FormulationError(

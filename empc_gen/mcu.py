@@ -56,6 +56,7 @@ FLASH_BASE, RAM_BASE = 0x00000000, 0x20000000
 FLASH_KB, RAM_KB = 1024, 64
 STOP_ADDRESS = 0x1FFF0000   # the driver returns here (LR); emulation stops on arrival
 MAX_INSTRUCTIONS = 20_000_000
+MAX_SEGMENTS = 4  # room for reference segments in the emulation driver
 # newlib-nano: the same memset as the full libc, and the reentrancy structure that
 # libm's errno (asinf) pulls in takes 104 bytes of .data instead of 1080.
 LINK_FLAGS = ("--specs=nano.specs", "-nostartfiles", "-Wl,--gc-sections")
@@ -329,7 +330,9 @@ def link_elf(directory: str | Path, target: str | Target,
     objects = compile_objects(directory, tgt, out)
     driver = out / "mcu_driver.c"
     driver.write_text(render("mcu_driver.c.j2", name=name, NAME=name.upper(),
-                             version=__version__))
+                             version=__version__,
+                             disturbance=report.get("disturbance") is not None,
+                             window=report["real"] != "fixed", max_segments=MAX_SEGMENTS))
     _run([tgt.cc, *tgt.cflags, "-I", str(directory), "-c", str(driver), "-o",
           str(out / "mcu_driver.o")], f"compiling the emulation driver for {tgt.name}")
     script = out / "mcu_emu.ld"
@@ -569,21 +572,26 @@ class StepInput:
     velocity: tuple[float, float]
     yaw: float
     reference: tuple[float, ...]
+    disturbance: tuple[float, float] | None = None  # the estimate the state holds
 
     @classmethod
-    def from_theta(cls, theta: Any, velocity_gain: float, yaw: float = 0.0) -> StepInput:
-        """Return the state and reference that give theta (inverting eq. 30).
+    def from_theta(cls, theta: Any, velocity_gain: float, yaw: float = 0.0, *,
+                   n_disturbance: int = 0) -> StepInput:
+        """Return the state, reference (and estimate) that give theta (inverting eq. 30).
 
         ``velocity_gain`` is T / n (spec: ``horizon_s / degree``); theta is
-        ``[reference (x row, y row), x0, x0 + gain vx, y0, y0 + gain vy]``.
+        ``[reference (x row, y row), x0, x0 + gain vx, y0, y0 + gain vy(, dx, dy)]``, the
+        last ``n_disturbance`` (0 or 2) entries the estimate.
         """
         theta = np.asarray(theta, dtype=float).reshape(-1)
-        n_ref = len(theta) - 4
-        known = theta[n_ref:]
+        n_ref = len(theta) - 4 - n_disturbance
+        known = theta[n_ref:n_ref + 4]
         position = (float(known[0]), float(known[2]))
         velocity = (float((known[1] - known[0]) / velocity_gain),
                     float((known[3] - known[2]) / velocity_gain))
-        return cls(position, velocity, float(yaw), tuple(float(v) for v in theta[:n_ref]))
+        disturbance = ((float(theta[-2]), float(theta[-1])) if n_disturbance else None)
+        return cls(position, velocity, float(yaw), tuple(float(v) for v in theta[:n_ref]),
+                   disturbance)
 
 
 @dataclass(frozen=True)
@@ -640,7 +648,8 @@ class Emulator:
                 self.machine = Machine(link_elf(self.directory, self.target, tmp), self.target)
         self.real = str(self.report["real"])
         self.n_theta, self.n_z = int(self.report["n_theta"]), int(self.report["n_z"])
-        self.n_ref = self.n_theta - 4
+        self.n_ref = int(self.report["n_ref"])
+        self.n_disturbance = self.n_theta - 4 - self.n_ref  # 2 with [disturbance], else 0
         self._width = 8 if self.real == "float64" else 4
 
     def _q(self, key: str) -> int:
@@ -683,10 +692,22 @@ class Emulator:
         z = self.decode(m.read("mcu_driver_z", self.n_z * self._width), ["z"] * self.n_z)
         return Run(count, self._status(), z)
 
-    def step(self, position: Any, velocity: Any, yaw: float, reference: Any) -> Run:
-        """Run ``<name>_step(position, velocity, yaw, reference, &command)``."""
+    def step(self, position: Any, velocity: Any, yaw: float, reference: Any,
+             disturbance: Any = None) -> Run:
+        """Run ``<name>_step(&state, position, velocity, yaw, reference, &command)``.
+
+        The state is primed at rest on this measurement (`mcu_driver.c.j2`): estimated
+        velocity = the measured one and, with ``[disturbance]``, the estimate
+        ``disturbance`` (0 if None) with the last command ``-disturbance``, so the
+        estimator runs in full and its correction is zero: theta holds that estimate
+        (exactly in floating point; to the rounding of -d into Q16 in fixed point).
+        """
         m = self.machine
         m.reset()
+        if self.n_disturbance:
+            d = np.zeros(2) if disturbance is None else np.asarray(disturbance, dtype=float)
+            m.write("mcu_driver_disturbance", self.encode(d, "disturbance", 2))
+            m.write("mcu_driver_sent", self.encode(-d, "accel", 2))
         m.write("mcu_driver_position", self.encode(position, "position", 2))
         m.write("mcu_driver_velocity", self.encode(velocity, "velocity", 2))
         m.write("mcu_driver_yaw", self.encode([yaw], "yaw", 1))
@@ -696,10 +717,40 @@ class Emulator:
         command = self.decode(m.read("mcu_driver_command", 5 * self._width), keys)
         return Run(count, self._status(), command)
 
+    def reference_window(self, segments: Sequence[tuple[Any, float]], t: float) -> Run:
+        """Run ``<name>_reference_window(segments, n, t, reference)`` (floating builds).
+
+        ``segments`` as `empc_gen.reference.Trajectory.from_points` takes them, at most
+        `MAX_SEGMENTS`; each is written as ``<name>_segment_t`` (points[2][m + 1], int
+        degree, duration; float64 pads the int to 8 bytes).
+        """
+        if self.real == "fixed" or not 1 <= len(segments) <= MAX_SEGMENTS:
+            raise BuildError(f"reference_window: a floating build and 1..{MAX_SEGMENTS} "
+                             f"segments, got {self.real} and {len(segments)}")
+        width = self.n_ref // 2
+        code = "f" if self.real == "float32" else "d"
+        layout = struct.Struct(f"<{2 * width}{code}i{'' if code == 'f' else '4x'}{code}")
+        blob = b""
+        for points, duration in segments:
+            points = np.asarray(points, dtype=float)
+            padded = np.zeros((2, width))
+            padded[:, :min(points.shape[1], width)] = points[:, :width]  # C refuses k > m
+            blob += layout.pack(*padded.ravel(), points.shape[1] - 1, float(duration))
+        m = self.machine
+        m.reset()
+        m.write("mcu_driver_segments", blob)
+        m.write("mcu_driver_n_segments", struct.pack("<i", len(segments)))
+        m.write("mcu_driver_t", self.encode([t], "t", 1))
+        count = m.call("mcu_driver_reference_window", count_from="mcu_driver_end")
+        out = self.decode(m.read("mcu_driver_reference", self.n_ref * self._width),
+                          ["reference"] * self.n_ref)
+        return Run(count, self._status(), out)
+
     def run(self, call: Any) -> Run:
         """Run a `StepInput` through ``step``, anything else (theta) through ``solve``."""
         if isinstance(call, StepInput):
-            return self.step(call.position, call.velocity, call.yaw, call.reference)
+            return self.step(call.position, call.velocity, call.yaw, call.reference,
+                             call.disturbance)
         return self.solve(call)
 
 
@@ -891,7 +942,9 @@ def _figures(directory: Path, target: Target, thetas: FloatArray, yaws: FloatArr
         counts["solve"][label] = summary([emulator.solve(th) for th in points])
         if gain is not None:
             counts["step"][label] = summary(
-                [emulator.run(StepInput.from_theta(th, gain, yaw)) for th, yaw in steps])
+                [emulator.run(StepInput.from_theta(th, gain, yaw,
+                                                   n_disturbance=emulator.n_disturbance))
+                 for th, yaw in steps])
     out["instructions"] = counts
     return out
 
@@ -941,13 +994,36 @@ def target_report(directory: str | Path, target: str | Target, velocity_gain: fl
         report = read_report(directory)
         solve = ([emulator.solve(th).instructions for th in deepest]
                  if report["outputs"] == "full" else [])
-        step = [emulator.run(StepInput.from_theta(th, velocity_gain, yaw)).instructions
+        step = [emulator.run(StepInput.from_theta(
+                    th, velocity_gain, yaw, n_disturbance=emulator.n_disturbance)).instructions
                 for th in deepest for yaw in yaws]
         out["instructions"] = {"solve_worst": max(solve, default=None),
                                "step_worst": max(step),
                                "inputs": f"{len(deepest)} theta on the longest tree walks, "
                                          "step at 9 yaws in [-pi, pi]"}
+        if report["real"] != "fixed":
+            out["instructions"]["reference_window"] = window_counts(emulator)
     return out
+
+
+def window_counts(emulator: Emulator) -> dict[str, Any]:
+    """Return the instructions of ``<name>_reference_window`` on a 3-segment reference.
+
+    Three segments of the reference degree m, 5 s each, the horizon T of the build: at
+    t = 0.5 s (inside the first, eq. 20), across the first boundary (5 - T/2), across
+    the end (15 - T/2) and past it (20 s, the end point held).
+    """
+    report = emulator.report
+    degree = emulator.n_ref // 2 - 1
+    horizon = float(report["horizon_s"])
+    j = np.arange(degree + 1, dtype=float)
+    segments = [(np.stack([10.0 * (k + j / max(degree, 1)), 2.0 * k + j * j / 4]), 5.0)
+                for k in range(3)]
+    times = {"inside": 0.5, "across_boundary": 5.0 - horizon / 2,
+             "across_end": 15.0 - horizon / 2, "past_end": 20.0}
+    counts = {k: emulator.reference_window(segments, t).instructions for k, t in times.items()}
+    return {**counts, "worst": max(counts.values()),
+            "inputs": "3 segments of degree m, 5 s each (mcu.window_counts)"}
 
 
 def check_budgets(info: dict[str, Any], max_flash_bytes: int | None,

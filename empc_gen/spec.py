@@ -17,6 +17,10 @@ from empc_gen.errors import SpecError
 
 RealType = Literal["float32", "float64", "fixed"]
 REAL_TYPES: tuple[str, ...] = ("float32", "float64", "fixed")
+AccelerationCost = Literal["absolute", "deviation"]
+ACCELERATION_COSTS: tuple[str, ...] = ("absolute", "deviation")
+Constraints = Literal["check_points", "hull"]
+CONSTRAINTS: tuple[str, ...] = ("check_points", "hull")
 _C_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _C_KEYWORDS = frozenset({
     "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
@@ -60,7 +64,16 @@ class MPCSpec:
     P, Q, R : tuple of float
         Per-axis terminal, tracking and acceleration weights (diagonals).
     accel_min, accel_max : tuple of float
-        Per-axis acceleration bounds in m/s^2.
+        Per-axis bounds in m/s^2 on the commanded acceleration (the planned x'' less the
+        disturbance estimate, where there is one).
+    acceleration_cost : {"absolute", "deviation"}
+        What R weighs: the planned acceleration x'' (the paper's eq. 6) or its deviation
+        from the reference's, x'' - x_ref'' (then a reference that accelerates costs
+        nothing to follow).
+    constraints : {"check_points", "hull"}
+        Where the bounds apply: at the s check times (eq. 27-28), or on the control points
+        of the acceleration Bezier (degree n - 2), which by the convex hull property
+        bounds it at every t in [0, T]; ``check_points`` is then unused.
     """
 
     horizon_s: float
@@ -72,12 +85,35 @@ class MPCSpec:
     R: tuple[float, float]
     accel_min: tuple[float, float]
     accel_max: tuple[float, float]
+    acceleration_cost: AccelerationCost = "absolute"
+    constraints: Constraints = "check_points"
 
     @property
     def check_times_s(self) -> tuple[float, ...]:
         """Return the s check times t_1 = 0 < ... < t_s = T."""
         last = self.check_points - 1
         return tuple(self.horizon_s * i / last for i in range(self.check_points))
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """An acceleration-bias estimate d per axis, a parameter of the law (``[disturbance]``).
+
+    The plant is ``x'' = u + d``; the command ``u = x''(0) - d`` is what the bounds
+    limit and what the controller sends. ``<name>_step`` estimates d from the measured
+    velocity and the command it sent last (a second-order observer, both poles at
+    ``exp(-2 pi bandwidth_hz / rate_hz)``; `empc_gen.estimator`).
+
+    Attributes
+    ----------
+    bound_mps2 : tuple of float
+        ``|d| <= bound`` per axis: the domain of d, and the estimate is clamped to it.
+    bandwidth_hz : float
+        The estimator's bandwidth.
+    """
+
+    bound_mps2: tuple[float, float]
+    bandwidth_hz: float
 
 
 @dataclass(frozen=True)
@@ -160,6 +196,7 @@ class Spec:
     codegen: Codegen
     source: str = "<spec>"
     solver: SolverSpec = SolverSpec()
+    disturbance: Disturbance | None = None
 
 
 class _Table:
@@ -299,10 +336,22 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
         why="the acceleration needs degree >= 2, and two control points are fixed by the state",
     )
     reference_degree = mt.integer("reference_degree", minimum=0, why="a Bezier degree")
-    check_points = mt.integer(
-        "check_points", minimum=2, why="evenly spaced on [0, T] with both ends included",
-        maximum=40,
-    )
+    constraints = mt.string("constraints") if "constraints" in mt.data else "check_points"
+    if constraints not in CONSTRAINTS:
+        raise mt.fail("constraints", f"must be one of {', '.join(CONSTRAINTS)}; got "
+                      f"{constraints!r}")
+    acceleration_cost = (mt.string("acceleration_cost") if "acceleration_cost" in mt.data
+                         else "absolute")
+    if acceleration_cost not in ACCELERATION_COSTS:
+        raise mt.fail("acceleration_cost", f"must be one of {', '.join(ACCELERATION_COSTS)}; "
+                      f"got {acceleration_cost!r}")
+    if constraints == "hull" and "check_points" not in mt.data:
+        check_points = 2  # unused: the hull's n - 1 control points are the checks
+    else:
+        check_points = mt.integer(
+            "check_points", minimum=2, why="evenly spaced on [0, T] with both ends included",
+            maximum=40,
+        )
     weights = {key: mt.pair(key, positive=True) for key in ("P", "Q", "R")}
     accel_min = mt.pair("accel_min")
     accel_max = mt.pair("accel_max")
@@ -321,7 +370,9 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
     mt.finish()
     mpc = MPCSpec(horizon_s=horizon_s, degree=degree, reference_degree=reference_degree,
                   check_points=check_points, P=weights["P"], Q=weights["Q"], R=weights["R"],
-                  accel_min=accel_min, accel_max=accel_max)
+                  accel_min=accel_min, accel_max=accel_max,
+                  acceleration_cost=acceleration_cost,  # type: ignore[arg-type]
+                  constraints=constraints)  # type: ignore[arg-type]
 
     dt = top.table("domain")
     relative_box = (dt.number("relative_box", positive=True)
@@ -348,6 +399,22 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
                       outputs=outputs, **budgets)
     ct.finish()
 
+    disturbance = None
+    if "disturbance" in top.data:
+        dst = top.table("disturbance")
+        bound = dst.pair("bound_mps2", positive=True)
+        for axis, b in enumerate(bound):
+            lo, hi = mpc.accel_min[axis], mpc.accel_max[axis]
+            if not b < min(-lo, hi):
+                raise dst.fail("bound_mps2", f"the command -d that cancels a disturbance up to "
+                               f"the bound must lie strictly inside [accel_min, accel_max]; "
+                               f"axis {'xy'[axis]}: bound {b!r} with [{lo!r}, {hi!r}]")
+        bandwidth = dst.number("bandwidth_hz", positive=True)
+        if bandwidth > codegen.rate_hz / 10.0:
+            raise dst.fail("bandwidth_hz", f"must be <= rate_hz / 10 = {codegen.rate_hz / 10:g} "
+                           f"(ten samples per period of the estimator), got {bandwidth!r}")
+        dst.finish()
+        disturbance = Disturbance(bound_mps2=bound, bandwidth_hz=bandwidth)
     solver = SolverSpec()
     if "solver" in top.data:
         st = top.table("solver")
@@ -359,7 +426,7 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
     top.raw("scenario")  # the flight scenario, validated by empc_gen.sim.scenario
     top.finish()
     return Spec(name=name, vehicle=vehicle, mpc=mpc, domain=domain, codegen=codegen,
-                source=source, solver=solver)
+                source=source, solver=solver, disturbance=disturbance)
 
 
 def load_spec(path: str | Path) -> Spec:

@@ -130,6 +130,10 @@ class SearchTree:
     accel_lo, accel_hi : ndarray, shape (2,)
         The acceleration bounds: first moves are clamped to them (exact at t = 0, a check
         point; it removes rounding only).
+    n_regions : int
+    n_disturbance : int
+        2 where theta ends with the disturbance estimate (dx, dy) and the first move is
+        ``x''(0) - d``; 0 for the paper's theta.
     The first move has its own law rows in every build: it is translation and ramp
     invariant, so it is computed from the reduced parameters without the cancellation
     that forming it from absolute control points would cost in float32.
@@ -148,6 +152,7 @@ class SearchTree:
     accel_lo: FloatArray
     accel_hi: FloatArray
     n_regions: int
+    n_disturbance: int = 0
 
     @property
     def move(self) -> slice:
@@ -284,15 +289,19 @@ def _clip(points: FloatArray, a: FloatArray, b: float, keep_left: bool) -> Float
 def _output_rows(solution: Solution, spec: Spec, outputs: str) -> tuple[FloatArray, FloatArray]:
     """Return (W_z, W_theta): out = W_z z + W_theta theta in the paper's coordinates."""
     mpqp = solution.mpqp
-    W_z, W_t = _accel_rows(spec, mpqp.n_z, mpqp.n_theta)
+    W_z, W_t = accel_rows(spec, mpqp.n_z, mpqp.n_theta)
     if outputs == "full":
         return (np.vstack([np.eye(mpqp.n_z), W_z]),
                 np.vstack([np.zeros((mpqp.n_z, mpqp.n_theta)), W_t]))
     return W_z, W_t
 
 
-def _accel_rows(spec: Spec, n_z: int, n_theta: int) -> tuple[FloatArray, FloatArray]:
-    """Return the first-move acceleration ``a0 = W_z z + W_theta theta`` per axis (eq. 14)."""
+def accel_rows(spec: Spec, n_z: int, n_theta: int) -> tuple[FloatArray, FloatArray]:
+    """Return the first move ``u0 = W_z z + W_theta theta`` per axis (eq. 14).
+
+    The planned acceleration at t = 0, less the disturbance estimate where theta holds
+    one (the command u = x''(0) - d, which the bounds limit).
+    """
     row = acceleration_rows(spec)[0]           # tau_u(0) V over [lam0, lam1 | lam2..lamn]
     n_free = spec.mpc.degree + 1 - N_KNOWN
     n_ref = spec.mpc.reference_degree + 1
@@ -302,6 +311,8 @@ def _accel_rows(spec: Spec, n_z: int, n_theta: int) -> tuple[FloatArray, FloatAr
         W_z[axis, axis * n_free:(axis + 1) * n_free] = row[N_KNOWN:]
         known = N_AXES * n_ref + axis * N_KNOWN
         W_t[axis, known:known + N_KNOWN] = row[:N_KNOWN]
+        if spec.disturbance is not None:
+            W_t[axis, N_AXES * (n_ref + N_KNOWN) + axis] = -1.0
     return W_z, W_t
 
 
@@ -372,7 +383,8 @@ def build_tree(solution: Solution, spec: Spec) -> SearchTree:
                       theta_lb=np.array(mpqp.theta_lb), theta_ub=np.array(mpqp.theta_ub),
                       D=np.array(mpqp.D), d=np.array(mpqp.d), tables=tuple(tables),
                       blocks=tuple(blocks), accel_lo=accel_lo, accel_hi=accel_hi,
-                      n_regions=solution.n_regions)
+                      n_regions=solution.n_regions,
+                      n_disturbance=N_AXES if spec.disturbance is not None else 0)
 
 
 def _relabel_saturated(laws: list[int], unique: list[FloatArray], vertices: list[FloatArray],
@@ -737,7 +749,7 @@ def _relabel_saturated_lp(laws: list[int], unique: list[FloatArray], regions: An
 
 # --- the .empc file ---------------------------------------------------------------------
 MAGIC = b"EMPC"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2 (empc-gen 0.2): theta may end with d, header key n_disturbance
 _PREFIX = struct.Struct("<4sHHI")  # magic, version, reserved, header length
 
 
@@ -765,7 +777,8 @@ def dumps(tree: SearchTree) -> bytes:
         payload += data.tobytes()
     header = json.dumps({
         "outputs": tree.outputs, "n_theta": tree.n_theta, "n_z": tree.n_z, "n_out": tree.n_out,
-        "n_regions": tree.n_regions, "depths": [t.depth for t in tree.tables],
+        "n_regions": tree.n_regions, "n_disturbance": tree.n_disturbance,
+        "depths": [t.depth for t in tree.tables],
         "block_tables": [b.table for b in tree.blocks], "arrays": index,
     }, sort_keys=True, separators=(",", ":")).encode()
     body = _PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(header)) + header + bytes(payload)
@@ -792,6 +805,11 @@ def loads(blob: bytes, source: str = "<bytes>") -> SearchTree:
                         f"empc-gen reads ({FORMAT_VERSION}); upgrade empc-gen")
     if version < 1:
         raise bad(f"format version {version}")
+    if version < FORMAT_VERSION:
+        raise TreeError(f"{source}: .empc format version {version} was written by an older "
+                        f"empc-gen (0.1); this one reads version {FORMAT_VERSION}: rebuild it "
+                        f"from its spec with `empc-gen solve` or `empc-gen build` (see "
+                        f"docs/migration.md)")
     (crc,) = struct.unpack_from("<I", blob, len(blob) - 4)
     if zlib.crc32(blob[:-4]) != crc:
         raise bad("CRC-32 mismatch (corrupted or truncated)")
@@ -826,7 +844,8 @@ def loads(blob: bytes, source: str = "<bytes>") -> SearchTree:
                           theta_lb=arrays["theta_lb"],
                           theta_ub=arrays["theta_ub"], D=arrays["D"], d=arrays["d"],
                           tables=tables, blocks=blocks, accel_lo=arrays["accel_lo"],
-                          accel_hi=arrays["accel_hi"], n_regions=int(header["n_regions"]))
+                          accel_hi=arrays["accel_hi"], n_regions=int(header["n_regions"]),
+                          n_disturbance=int(header["n_disturbance"]))
     except TreeError:
         raise
     except (KeyError, ValueError, TypeError, IndexError) as exc:

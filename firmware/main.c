@@ -128,15 +128,23 @@ static void wait_for_tick(void)
 static volatile empc_real_t sensor_position[2];   /* x, y (m), z down frame of empc.h */
 static volatile empc_real_t sensor_velocity[2];   /* m/s */
 static volatile empc_real_t sensor_yaw;           /* rad */
+#ifdef EMPC_REF_DEGREE
+/* Floating-point builds form the horizon's reference on board from the path's segments
+ * (empc_reference_window): the paper's cubic over 25 s, then its end point, held. */
+static const empc_segment_t path[1] = {
+    { { {0.0f, 40.0f, 60.0f, 100.0f}, {0.0f, 0.0f, 20.0f, 20.0f} }, 3, 25.0f },
+};
+#else
+/* Fixed-point builds have no reference window: the reference arrives as control points. */
 static volatile empc_real_t reference_points[EMPC_N_REF]; /* x row, then y row (m) */
+#endif
 
 static volatile empc_real_t actuator_roll;   /* rad */
 static volatile empc_real_t actuator_pitch;  /* rad */
 static volatile empc_real_t actuator_thrust; /* N */
 static volatile int actuator_status;         /* the controller's status code */
 
-static void read_sensors(empc_real_t position[2], empc_real_t velocity[2], empc_real_t *yaw,
-                         empc_real_t reference[EMPC_N_REF])
+static void read_sensors(empc_real_t position[2], empc_real_t velocity[2], empc_real_t *yaw)
 {
     int i;
     for (i = 0; i < 2; ++i) {
@@ -144,9 +152,22 @@ static void read_sensors(empc_real_t position[2], empc_real_t velocity[2], empc_
         velocity[i] = sensor_velocity[i];
     }
     *yaw = sensor_yaw;
+}
+
+/* The reference control points over the horizon at tick k (t = k / CONTROL_HZ). */
+static int read_reference(uint32_t tick, empc_real_t reference[EMPC_N_REF])
+{
+#ifdef EMPC_REF_DEGREE
+    return empc_reference_window(path, 1, (empc_real_t)tick / (empc_real_t)CONTROL_HZ,
+                                 reference);
+#else
+    int i;
+    (void)tick;
     for (i = 0; i < EMPC_N_REF; ++i) {
         reference[i] = reference_points[i];
     }
+    return EMPC_OK;
+#endif
 }
 
 static void write_actuators(const empc_command_t *command, int status)
@@ -163,12 +184,21 @@ int main(void)
 {
     empc_real_t position[2], velocity[2], yaw, reference[EMPC_N_REF];
     empc_command_t command;
+    empc_state_t state;  /* the controller's memory between ticks: one per vehicle */
+    uint32_t tick = 0u;
+    empc_init(&state);
     systick_start();
     for (;;) {
         int status;
         wait_for_tick();
-        read_sensors(position, velocity, &yaw, reference);
-        status = empc_step(position, velocity, yaw, reference, &command);
+        read_sensors(position, velocity, &yaw);
+        if (read_reference(tick++, reference) != EMPC_OK) {
+            int i;  /* no reference (a bad path): hold the current position instead */
+            for (i = 0; i < EMPC_N_REF; ++i) {
+                reference[i] = position[i < EMPC_N_REF / 2 ? 0 : 1];
+            }
+        }
+        status = empc_step(&state, position, velocity, yaw, reference, &command);
         write_actuators(&command, status);
     }
 }

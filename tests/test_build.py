@@ -10,9 +10,11 @@ import pytest
 from test_solve import daqp_solve
 
 from conftest import REPO, VARIANT_SPECS, variant
+from empc_gen.bezier import bernstein_gram
 from empc_gen.build import Controller, load
 from empc_gen.emit import render_files, write_directory
 from empc_gen.formulate import formulate, theta_from
+from empc_gen.reference import Trajectory, horizon_points
 from empc_gen.solve import Solution, solve
 from empc_gen.spec import Spec
 from empc_gen.tree import SearchTree, build_tree
@@ -204,3 +206,67 @@ def test_controller_refuses_a_non_build_directory(tmp_path: Path) -> None:
     with pytest.raises(BuildError, match="not a build directory"):
         load(tmp_path)
     assert isinstance(Controller, type)
+
+
+def random_segments(rng: np.random.Generator, degree: int) -> list[tuple[np.ndarray, float]]:
+    """1-5 segments of degree 0..degree, points in +-50 m, durations 0.3-6 s."""
+    return [(rng.uniform(-50, 50, (2, int(rng.integers(1, degree + 2)))),
+             float(rng.uniform(0.3, 6.0))) for _ in range(int(rng.integers(1, 6)))]
+
+
+def test_reference_window_equals_horizon_points(compiled) -> None:
+    """The C window against `horizon_points` (eq. 20 inside a segment, the L2 fit across).
+
+    Inputs are first rounded to the C type, so what remains is arithmetic: within
+    ``128 u (kappa |P|max + |v|max (t_f + T))``, u the unit roundoff. The times of a window
+    are accumulated and subtracted in the C type (an error of a few u t_f in time moves
+    the points by |v| times it), and the fit's solve with the Gram matrix, in the C and
+    in Python alike, amplifies the rounding of the points by up to
+    ``kappa = ||G^-1||_inf``.
+    """
+    spec, _, _, ctl = compiled
+    u = U32 if spec.codegen.real == "float32" else U64
+    cast = (lambda x: np.asarray(x, dtype=np.float32).astype(float)) if u == U32 else np.asarray
+    horizon, m = spec.mpc.horizon_s, spec.mpc.reference_degree
+    kappa = float(np.abs(np.linalg.inv(bernstein_gram(m))).sum(axis=1).max())
+    rng = np.random.default_rng(20)
+    crossed = inside = 0
+    for _ in range(150):
+        segments = [(cast(p), float(cast(d))) for p, d in random_segments(rng, m)]
+        trajectory = Trajectory.from_points(segments)
+        speed = max(float(np.abs((p.shape[1] - 1) * np.diff(p, axis=1) / d).max())
+                    if p.shape[1] > 1 else 0.0 for p, d in segments)
+        size = max(float(np.abs(p).max()) for p, _ in segments)
+        scale = 128 * u * (kappa * size + speed * (trajectory.duration_s + horizon))
+        times = [*rng.uniform(0, trajectory.duration_s + 2 * horizon, 6),
+                 *trajectory.starts_s, *(trajectory.starts_s[1:] - horizon)]
+        for t in cast([t for t in times if t >= 0]):
+            t = float(t)
+            expected = horizon_points(trajectory, t, horizon, m).reshape(-1)
+            status, got = ctl.reference_window(segments, t)
+            assert status == 0
+            assert np.abs(got - expected).max() <= scale, (t, got - expected)
+            if trajectory.segment_containing(t, t + horizon) is None:
+                crossed += 1
+            else:
+                inside += 1
+    assert crossed > 100 and inside > 100        # both methods exercised
+
+
+def test_reference_window_refuses_bad_segments(compiled) -> None:
+    spec, _, _, ctl = compiled
+    m = spec.mpc.reference_degree
+    line = (np.array([[0.0, 10.0], [0.0, 5.0]]), 4.0)
+    assert ctl.reference_window([line], 1.0)[0] == 0
+    cases = {
+        "no segments": ([], 0.0, -4),
+        "degree above m": ([(np.zeros((2, m + 2)), 1.0)], 0.0, -4),
+        "zero duration": ([line, (np.zeros((2, 2)), 0.0)], 0.0, -4),
+        "negative time": ([line], -0.5, -4),
+        "NaN time": ([line], float("nan"), -1),
+        "infinite point": ([(np.array([[0.0, np.inf], [0.0, 0.0]]), 1.0)], 0.0, -1),
+    }
+    for what, (segments, t, code) in cases.items():
+        status, reference = ctl.reference_window(segments, t)
+        assert status == code, what
+        assert np.all(reference == 0), what

@@ -273,7 +273,7 @@ def boot(elf: Path, cpu: int) -> dict[str, object]:
     return seen
 
 
-def test_firmware_builds_boots_and_steps_on_a_tick(tmp_path: Path) -> None:
+def test_firmware_builds_boots_and_steps_on_a_tick(paper, tmp_path: Path) -> None:
     """`make -C firmware` (on a copy), then boot each ELF from its vector table."""
     empc_gen = Path(sys.executable).parent / "empc-gen"
     if not empc_gen.exists():
@@ -296,4 +296,55 @@ def test_firmware_builds_boots_and_steps_on_a_tick(tmp_path: Path) -> None:
         assert seen["cpacr"] == (0xF << 20 if name == "m4f" else 0)         # the FPU, M4F only
         assert seen["impure_ptr"] != 0 and seen["steps_before"] == 0        # .data copied
         assert seen["steps_after"] == 1 and seen["tick_flag"] == 0          # one step per tick
-        assert seen["status"] == 0 and seen["thrust"] == pytest.approx(9.81)  # zero input: hover
+        # Both built from the float32 paper spec: the reference is the window of main.c's
+        # path (the paper's cubic) at t = 0, the state zero: the host's step on the same.
+        _, _, ctl = paper
+        ctl.init()
+        path = [(np.array([[0.0, 40.0, 60.0, 100.0], [0.0, 0.0, 20.0, 20.0]]), 25.0)]
+        status, reference = ctl.reference_window(path, 0.0)
+        expected = ctl.step([0.0, 0.0], [0.0, 0.0], 0.0, reference).thrust
+        assert status == 0 and expected > 9.9                                 # not hover
+        assert seen["status"] == 0 and seen["thrust"] == pytest.approx(expected, rel=1e-5)
+
+
+def test_emulated_reference_window_equals_the_host(paper, emulator) -> None:
+    """The same C on the core and on the host, inside, across and past a 3-segment end."""
+    spec, _, ctl = paper
+    rng = np.random.default_rng(4)
+    m = spec.mpc.reference_degree
+    for _ in range(6):
+        segments = [(rng.uniform(-30, 30, (2, int(rng.integers(1, m + 2)))),
+                     float(rng.uniform(1.0, 4.0))) for _ in range(3)]
+        for t in (0.3, segments[0][1] - 1.0, sum(d for _, d in segments) - 0.5, 30.0):
+            run = emulator.reference_window(segments, t)
+            status, host = ctl.reference_window(segments, t)
+            assert run.status == status == 0
+            assert np.allclose(run.outputs, host, rtol=0, atol=2e-5 * 30), (t, run.outputs - host)
+            assert 0 < run.instructions < 200_000     # Cortex-M0+: soft float
+    assert emulator.reference_window([(np.zeros((2, m + 2)), 1.0)], 0.0).status == -4
+
+
+def test_offset_free_step_on_the_core_at_the_deepest_walks(tmp_path: Path) -> None:
+    """With [disturbance]: the emulated step holds the primed estimate (theta's d) and
+    returns the law's first move there; the instruction count includes the estimator."""
+    import tomllib
+
+    data = tomllib.loads((REPO / "examples" / "paper_offset_free.toml").read_text())
+    spec = parse_spec(data, "offset_free")
+    solution = solve(formulate(spec))
+    tree = build_tree(solution, spec)
+    out = write_directory(render_files(tree, spec, solution), tmp_path / "of")
+    emulator = mcu.Emulator(out, "cortex-m4f")
+    assert emulator.n_disturbance == 2
+    gain = spec.mpc.horizon_s / spec.mpc.degree
+    thetas = mcu.deepest_thetas(out, limit=4)
+    assert np.any(np.abs(np.asarray(thetas)[:, -2:]) > 0.1)      # the walks use d
+    for theta in thetas:
+        call = mcu.StepInput.from_theta(theta, gain, 0.4, n_disturbance=2)
+        run = emulator.run(call)
+        theta32 = np.asarray(theta, dtype=np.float32).astype(float)
+        status, move = tree.first_move(theta32)
+        bound = tree.rounding_bound(theta32, 2.0**-24)[tree.move]
+        assert run.status == status == 0
+        assert np.all(np.abs(run.outputs[:2] - move) <= 20 * bound + 1e-9)
+        assert run.instructions > 0

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_TOML, paper_dict
+from conftest import PAPER_TOML, dump_toml, paper_dict
 from empc_gen.build import load
 from empc_gen.cli import main
 from empc_gen.emit import render_files, write_directory
@@ -17,7 +17,9 @@ from empc_gen.errors import SpecError
 from empc_gen.formulate import formulate
 from empc_gen.sim.flight import flatness, fly, metrics
 from empc_gen.sim.quadrotor import E3, Airframe, Quadrotor, rotation
-from empc_gen.sim.scenario import load_scenario, parse_scenario
+from empc_gen.sim.scenario import Scenario, load_scenario, parse_scenario
+from empc_gen.sim.sensors import Latency, MeasurementNoise
+from empc_gen.sim.wind import Wind, WindConfig, dryden_length_m
 from empc_gen.solve import solve
 from empc_gen.spec import load_spec
 from empc_gen.tree import build_tree
@@ -201,3 +203,355 @@ def test_in_flight_faults_give_a_status_a_bounded_command_and_recover(
         assert np.all(log.array("roll_cmd")[during] == 0)
     error = np.hypot(log.array("x") - log.array("ref_x"), log.array("y") - log.array("ref_y"))
     assert error[t >= 16.0].max() < 0.2, f"{kind}: not recovered, error {error[-1]:.3f} m"
+
+
+# --- Disturbances: wind, drag, mass mismatch, measurement noise and latency -------------
+
+INNER_DT = 0.002  # the plant's 500 Hz step
+
+
+def test_dryden_gusts_have_the_set_rms_correlation_and_spectrum() -> None:
+    """2000 s at 500 Hz, L / V = 0.2 s: 10,000 correlation times per axis."""
+    from scipy.signal import welch
+
+    sigma, length, airspeed = 1.5, 2.0, 10.0
+    config = WindConfig(mean_mps=(1.0, -2.0), gust_rms_mps=sigma, gust_length_m=length,
+                        airspeed_mps=airspeed, seed=11)
+    tau = length / airspeed
+    gust = Wind(config, INNER_DT).sample(1_000_000)
+    assert np.all(gust[:, 2] == 0.0)                      # horizontal only
+    gust = gust[:, :2] - np.array([1.0, -2.0])
+    # Standard error of the RMS: sigma sqrt(tau / T) / sqrt(2) ~ 0.7 %; of the mean 2 %.
+    assert np.allclose(np.sqrt(np.mean(gust**2, axis=0)), sigma, rtol=0.03)
+    assert np.all(np.abs(gust.mean(axis=0)) < 0.1 * sigma)
+    lag = round(tau / INNER_DT)
+    for axis in range(2):
+        g = gust[:, axis] - gust[:, axis].mean()
+        rho = [np.mean(g[:-n] * g[n:]) / np.mean(g * g) for n in (1, lag, 2 * lag)]
+        assert rho[0] == pytest.approx(np.exp(-INNER_DT / tau), abs=0.002)
+        assert rho[1] == pytest.approx(np.exp(-1.0), abs=0.03)   # at lag L / V
+        assert rho[2] == pytest.approx(np.exp(-2.0), abs=0.03)
+    assert abs(np.corrcoef(gust.T)[0, 1]) < 0.03                  # independent axes
+    # One-sided spectrum in Hz: 2 pi Phi(omega) = 4 sigma^2 (L/V) / (1 + (2 pi f L / V)^2).
+    f, psd = welch(gust[:, 0], fs=1 / INNER_DT, nperseg=8192)
+    expected = 4 * sigma**2 * tau / (1 + (2 * np.pi * f * tau) ** 2)
+    for lo, hi in ((0.1, 0.5), (0.5, 1.0), (1.0, 3.0), (3.0, 8.0)):
+        band = (f >= lo) & (f < hi)
+        assert psd[band].mean() == pytest.approx(expected[band].mean(), rel=0.1)
+
+
+def test_wind_is_reproducible_from_its_seed() -> None:
+    config = WindConfig(mean_mps=(2.0, 1.0), gust_rms_mps=1.0, gust_length_m=30.0,
+                        airspeed_mps=6.0, seed=3)
+    first = np.array([Wind(config, INNER_DT).step() for _ in range(1)])
+    stepped = Wind(config, INNER_DT)
+    run = np.array([stepped.velocity] + [stepped.step() for _ in range(3000)])
+    again = Wind(config, INNER_DT)
+    batch = np.vstack([again.velocity, again.sample(1000), again.sample(2000)])
+    assert np.array_equal(run, batch)                     # same seed, same sequence
+    assert again.t == pytest.approx(3000 * INNER_DT) and again.steps == 3000
+    other = Wind(WindConfig(mean_mps=(2.0, 1.0), gust_rms_mps=1.0, gust_length_m=30.0,
+                            airspeed_mps=6.0, seed=4), INNER_DT)
+    other_run = np.vstack([other.velocity, other.sample(3000)])
+    assert np.abs(other_run - run).max() > 0.5           # another seed, another sequence
+    assert first.shape == (1, 3)
+    calm = Wind(WindConfig(mean_mps=(4.0, -1.0)), INNER_DT)
+    assert np.array_equal(calm.sample(5), np.tile([4.0, -1.0, 0.0], (5, 1)))
+    assert np.array_equal(calm.step(), [4.0, -1.0, 0.0])
+    assert dryden_length_m(10.0) == pytest.approx(67.37, abs=0.01)   # MIL-F-8785C
+    assert dryden_length_m(304.8) == pytest.approx(304.8)            # 1000 ft: L = h
+    with pytest.raises(ValueError, match="gust_length_m"):
+        WindConfig(gust_length_m=0.0)
+    with pytest.raises(ValueError, match="seed"):
+        WindConfig(seed=-1)
+
+
+def _level(af: Airframe, velocity: tuple[float, float, float] = (0.0, 0.0, 0.0),
+           wind: Wind | None = None) -> Quadrotor:
+    return Quadrotor(af, np.array([0.0, 0.0, -10.0]), np.array(velocity), 0.0, wind=wind)
+
+
+def test_drag_decelerates_a_coasting_vehicle_as_the_drag_law_predicts() -> None:
+    """Level, in still air: m v' = -c_r v - c_p v^2, whose solution is closed-form."""
+    mass, c_r, c_p, v0 = 1.2, 0.3, 0.05, 6.0
+    quad = _level(Airframe(mass_kg=mass, gravity=9.81, drag_coefficient=c_r,
+                           quadratic_drag_coefficient=c_p), (v0, 0.0, 0.0))
+    k1, k2 = c_r / mass, c_p / mass
+    for step in range(1, 2501):
+        quad.step(INNER_DT, 0.0, 0.0, 0.0, 10.0)
+        if step % 500 == 0:
+            t = step * INNER_DT
+            decay = np.exp(-k1 * t)
+            v = k1 * v0 * decay / (k1 + k2 * v0 * (1 - decay))
+            x = np.log1p(k2 * v0 * (1 - decay) / k1) / k2
+            assert quad.velocity[0] == pytest.approx(v, abs=1e-9)
+            assert quad.position[0] == pytest.approx(x, abs=1e-9)
+    assert quad.velocity[0] < 0.5 * v0                    # it did slow down
+    assert np.allclose(quad.velocity[1:], 0.0, atol=1e-12)
+    assert np.allclose(quad.attitude, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize(("c_r", "c_p", "scale"), [(0.4, 0.08, 1.0), (0.4, 0.0, 1.3)])
+def test_a_hovering_vehicle_accelerates_toward_a_steady_wind(
+        c_r: float, c_p: float, scale: float) -> None:
+    """Level and still at t = 0 in a steady (3, -2) m/s wind, against solve_ivp."""
+    from scipy.integrate import solve_ivp
+
+    mass, wind_v = 1.0, np.array([3.0, -2.0])
+    af = Airframe(mass_kg=mass, gravity=9.81, drag_coefficient=c_r,
+                  quadratic_drag_coefficient=c_p, mass_scale=scale)
+    quad = _level(af, wind=Wind(WindConfig(mean_mps=(3.0, -2.0)), INNER_DT))
+    assert np.array_equal(quad.wind_mps, [3.0, -2.0, 0.0])
+
+    def rhs(_: float, v: np.ndarray) -> np.ndarray:   # horizontal: the vertical is held
+        air = v - wind_v
+        return -(c_r + c_p * np.linalg.norm(air)) * air / (mass * scale)
+
+    times = np.arange(1, 6) * 1.0
+    exact = solve_ivp(rhs, (0.0, 5.0), np.zeros(2), t_eval=times, rtol=1e-11, atol=1e-12).y.T
+    flown = []
+    for step in range(1, 2501):
+        quad.step(INNER_DT, 0.0, 0.0, 0.0, 10.0)
+        if step % 500 == 0:
+            flown.append(quad.velocity[:2])
+    assert np.allclose(flown, exact, atol=1e-7)
+    speed = np.array(flown) @ wind_v / np.linalg.norm(wind_v)
+    assert np.all(np.diff(speed) > 0) and speed[-1] < np.linalg.norm(wind_v)
+    if c_p == 0.0:                                        # closed form too
+        assert np.allclose(flown, np.outer(1 - np.exp(-c_r * times / (mass * scale)),
+                                           wind_v), atol=1e-7)
+
+
+def test_gusts_reach_the_plant_every_inner_step() -> None:
+    """Linear drag, level: v_{k+1} = w_k + (v_k - w_k) e^{-c dt / m} for the held w_k."""
+    c_r, mass = 0.5, 1.0
+    config = WindConfig(mean_mps=(1.0, 0.5), gust_rms_mps=2.0, gust_length_m=5.0,
+                        airspeed_mps=5.0, seed=8)
+    quad = _level(Airframe(mass_kg=mass, gravity=9.81, drag_coefficient=c_r),
+                  wind=Wind(config, INNER_DT))
+    twin = Wind(config, INNER_DT)
+    v, decay = np.zeros(2), np.exp(-c_r * INNER_DT / mass)
+    for _ in range(1000):
+        w = twin.velocity[:2]
+        assert np.array_equal(quad.wind_mps[:2], w)
+        quad.step(INNER_DT, 0.0, 0.0, 0.0, 10.0)
+        twin.step()
+        v = w + (v - w) * decay
+    assert np.allclose(quad.velocity[:2], v, atol=1e-9)
+    assert np.linalg.norm(v) > 0.3
+
+
+def test_wind_without_drag_leaves_the_builtin_plant_unchanged() -> None:
+    af = Airframe(mass_kg=1.0, gravity=9.81)
+    windy = _level(af, (2.0, 0.0, 0.0), wind=Wind(WindConfig(mean_mps=(5.0, 5.0),
+                                                             gust_rms_mps=3.0), INNER_DT))
+    calm = _level(af, (2.0, 0.0, 0.0))
+    for _ in range(200):
+        windy.step(INNER_DT, 0.1, -0.05, 0.0, 10.0)
+        calm.step(INNER_DT, 0.1, -0.05, 0.0, 10.0)
+    assert np.array_equal(windy.state, calm.state)
+
+
+def test_mass_scale_divides_the_acceleration_for_a_given_thrust() -> None:
+    rng = np.random.default_rng(5)
+    nominal = Airframe(mass_kg=1.1, gravity=9.81, drag_coefficient=0.3)
+    heavy = Airframe(mass_kg=1.1, gravity=9.81, drag_coefficient=0.3, mass_scale=1.25)
+    assert heavy.true_mass_kg == pytest.approx(1.375)
+    for _ in range(20):
+        state = np.zeros(16)
+        state[3:6] = rng.uniform(-3, 3, 3)
+        state[6:9] = rng.uniform(-0.4, 0.4, 3)
+        state[12] = rng.uniform(5, 20)
+        a1 = _level(nominal).derivative(state, 10.0, np.zeros(3))[3:6] - 9.81 * E3
+        a2 = _level(heavy).derivative(state, 10.0, np.zeros(3))[3:6] - 9.81 * E3
+        assert np.allclose(a2, a1 / 1.25, rtol=1e-12, atol=1e-15)
+    # The inner loop still believes the nominal mass: the altitude PD sags until its
+    # command a_z = g (1 - scale) balances, z - z_ref = g (scale - 1) / wz^2.
+    quad = _level(Airframe(mass_kg=1.0, gravity=9.81, mass_scale=1.2))
+    for _ in range(10000):
+        quad.step(INNER_DT, 0.0, 0.0, 0.0, 10.0)
+    wz = 2 * np.pi * quad.af.altitude_natural_hz
+    assert quad.position[2] - (-10.0) == pytest.approx(9.81 * 0.2 / wz**2, rel=1e-3)
+
+
+def test_rotorpy_plant_feels_the_wind_through_its_drag() -> None:
+    pytest.importorskip("rotorpy")
+    from rotorpy.vehicles.hummingbird_params import quad_params
+
+    from empc_gen.sim.rotorpy_plant import NED_TO_ENU, RotorPyQuadrotor
+
+    def hover(aero: bool, yaw: float) -> RotorPyQuadrotor:
+        wind = Wind(WindConfig(mean_mps=(3.0, 0.0)), INNER_DT)
+        quad = RotorPyQuadrotor(np.array([0.0, 0.0, -10.0]), np.zeros(3), yaw, aero=aero,
+                                wind=wind)
+        for _ in range(250):
+            quad.step(INNER_DT, 0.0, 0.0, yaw, 10.0)
+        return quad
+
+    quad = hover(True, 0.3)
+    assert np.array_equal(quad.state["wind"], NED_TO_ENU @ [3.0, 0.0, 0.0])  # = (0, 3, 0)
+    assert np.array_equal(quad.wind_mps, [3.0, 0.0, 0.0])
+    # Rotor drag 4 k_d omega_hover (w - v) and parasitic c_D |w - v| (w - v), over 0.5 s.
+    omega = np.sqrt(quad_params["mass"] * 9.81 / (4 * quad_params["k_eta"]))
+    k1 = 4 * quad_params["k_d"] * omega / quad_params["mass"]
+    k2 = quad_params["c_Dx"] / quad_params["mass"]
+    decay = np.exp(-k1 * 0.5)
+    expected = 3.0 - k1 * 3.0 * decay / (k1 + k2 * 3.0 * (1 - decay))
+    assert quad.velocity[0] == pytest.approx(expected, rel=0.05)
+    assert abs(quad.velocity[1]) < 1e-6
+    still = hover(False, 0.3)                             # no aero: wind does nothing
+    assert np.allclose(still.velocity[:2], 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("k", [0, 1, 3, 7])
+def test_latency_delays_by_exactly_k_ticks(k: int) -> None:
+    delay = Latency(k)
+    seen = [delay.push(np.array([n, -n, 2.0 * n, 0.5])) for n in range(20)]
+    for n, value in enumerate(seen):
+        m = max(n - k, 0)
+        assert np.array_equal(value, [m, -m, 2.0 * m, 0.5])
+    source = np.ones(4)
+    out = Latency(0).push(source)
+    out[0] = 5.0
+    assert source[0] == 1.0                               # copies, never aliases
+    with pytest.raises(ValueError, match="latency"):
+        Latency(-1)
+
+
+def test_measurement_noise_has_the_set_std() -> None:
+    n, truth = 20000, np.array([10.0, -4.0, 1.5, 0.25])
+    noise = MeasurementNoise(0.05, 0.2, seed=9)
+    samples = np.array([noise.apply(truth) for _ in range(n)]) - truth
+    # Standard error of a sample std: std / sqrt(2 n) = 0.5 %; of a mean std / sqrt(n).
+    assert np.allclose(samples.std(axis=0), [0.05, 0.05, 0.2, 0.2], rtol=0.03)
+    assert np.all(np.abs(samples.mean(axis=0)) < 4 * np.array([0.05, 0.05, 0.2, 0.2])
+                  / np.sqrt(n))
+    assert np.abs(np.corrcoef(samples.T) - np.eye(4)).max() < 0.04
+    lag1 = np.mean(samples[1:] * samples[:-1], axis=0) / samples.var(axis=0)
+    assert np.all(np.abs(lag1) < 0.04)                    # white
+    again = MeasurementNoise(0.05, 0.2, seed=9)
+    assert np.array_equal(again.apply(truth), samples[0] + truth)
+    assert not np.array_equal(MeasurementNoise(0.05, 0.2, seed=10).apply(truth),
+                              samples[0] + truth)
+    # Not the wind's stream: the same seed draws other normals.
+    assert not np.allclose(MeasurementNoise(1.0, 1.0, seed=0).apply(np.zeros(4)),
+                           np.random.default_rng(0).standard_normal(4))
+    assert np.array_equal(MeasurementNoise(0.0, 0.0).apply(truth), truth)
+
+
+def test_scenario_disturbances_default_off_and_parse(tmp_path: Path) -> None:
+    plain = parse_scenario(paper_dict())
+    assert (plain.wind_mps, plain.gust_rms_mps, plain.drag_coefficient, plain.mass_scale,
+            plain.latency_ticks, plain.seed) == ((0.0, 0.0), 0.0, 0.0, 1.0, 0, 0)
+    assert plain.gust_length_m == pytest.approx(dryden_length_m(10.0))
+    assert plain.gust_airspeed_mps == 5.0
+    af = plain.plant_airframe(Airframe(mass_kg=1.0, gravity=9.81))
+    assert af == Airframe(mass_kg=1.0, gravity=9.81)
+    data = copy.deepcopy(paper_dict())
+    data["scenario"].update(wind_mps=[8.0, -6.0], gust_rms_mps=1.2, drag_coefficient=0.25,
+                            position_noise_m=0.02, velocity_noise_mps=0.1, latency_ticks=2,
+                            mass_scale=1.1, seed=42, altitude_m=30.0)
+    path = tmp_path / "windy.toml"
+    path.write_text(dump_toml(data))
+    scenario = load_scenario(path)
+    assert isinstance(scenario, Scenario)
+    assert scenario.wind_mps == (8.0, -6.0) and scenario.latency_ticks == 2
+    assert scenario.gust_airspeed_mps == 10.0                 # the mean wind speed
+    assert scenario.gust_length_m == pytest.approx(dryden_length_m(30.0))
+    config = scenario.wind_config()
+    assert config == WindConfig(mean_mps=(8.0, -6.0), gust_rms_mps=1.2,
+                                gust_length_m=dryden_length_m(30.0), airspeed_mps=10.0,
+                                seed=42)
+    af = scenario.plant_airframe(Airframe(mass_kg=1.0, gravity=9.81))
+    assert af.drag_coefficient == 0.25 and af.mass_scale == 1.1
+    data["scenario"].update(gust_length_m=12.0, gust_airspeed_mps=3.0)
+    scenario = parse_scenario(data)
+    assert (scenario.gust_length_m, scenario.gust_airspeed_mps) == (12.0, 3.0)
+
+
+@pytest.mark.parametrize(("key", "value"), [
+    ("wind_mps", [1.0]), ("wind_mps", [40.0, 40.0]), ("wind_mps", [1.0, float("nan")]),
+    ("gust_rms_mps", -1.0), ("gust_rms_mps", "strong"), ("gust_rms_mps", 25.0),
+    ("gust_length_m", 0.0), ("gust_airspeed_mps", float("inf")),
+    ("drag_coefficient", -0.1), ("drag_coefficient", 1e300),
+    ("position_noise_m", float("nan")), ("velocity_noise_mps", True),
+    ("latency_ticks", 1.5), ("latency_ticks", -1), ("latency_ticks", 5000),
+    ("latency_ticks", True), ("mass_scale", 0.0), ("mass_scale", 11),
+    ("seed", -1), ("seed", 1.0), ("seed", "a"),
+])
+def test_bad_disturbance_fields_are_refused_naming_the_field(key: str, value: object) -> None:
+    data = copy.deepcopy(paper_dict())
+    data["scenario"][key] = value
+    with pytest.raises(SpecError, match=rf"^x\.toml: \[scenario\] {key}: "):
+        parse_scenario(data, "x.toml")
+
+
+# --- offset-free tracking: the estimate in theta, against an online QP and the drag law --
+OFFSET_FREE_TOML = PAPER_TOML.parent / "paper_offset_free.toml"
+CALM_WIND = {"drag_coefficient": 0.2, "wind_mps": [-4.0, 0.0]}
+
+
+def _offset_free(tmp_path: Path, real: str, fields: dict[str, object]):
+    import tomllib
+
+    data = tomllib.loads(OFFSET_FREE_TOML.read_text())
+    data["codegen"]["real"] = real
+    data["scenario"].update(fields)
+    path = tmp_path / f"offset_free_{real}.toml"
+    path.write_text(dump_toml(data))
+    spec, scenario = load_spec(path), load_scenario(path)
+    solution = solve(formulate(spec))
+    tree = build_tree(solution, spec)
+    out = write_directory(render_files(tree, spec, solution), tmp_path / f"c_{real}")
+    return spec, scenario, solution, tree, load(out)
+
+
+def test_offset_free_c_flight_matches_an_online_qp_flight(tmp_path: Path) -> None:
+    """The explicit C (float32) and one exact QP per tick, same estimator, drag and wind."""
+    from empc_gen.sim.implicit import OnlineController
+
+    spec, scenario, solution, tree, controller = _offset_free(
+        tmp_path, "float32", CALM_WIND | {"gust_rms_mps": 1.0, "seed": 3})
+    explicit = fly(spec, scenario, controller, tree, plant="builtin")
+    online = OnlineController(spec, solution.mpqp)
+    implicit = fly(spec, scenario, online, tree, plant="builtin", agreement_tol=1e-7)
+    assert online.qp_failures == 0
+    gap = np.hypot(explicit.array("x") - implicit.array("x"),
+                   explicit.array("y") - implicit.array("y"))
+    assert gap.max() <= 1e-3, f"C and online-QP flights {gap.max():.2e} m apart"
+    figures = metrics(explicit, spec, scenario)
+    assert figures["settle_time_s"] is not None and figures["steady_rms_m"] <= 0.015
+
+
+def test_offset_free_estimate_converges_to_the_drag_of_the_wind(tmp_path: Path) -> None:
+    """Hovering at the end in a steady wind, d = c_r w / m: the drag law is the oracle.
+
+    The paper's law under the same wind, for contrast, is pushed off by the drag.
+    """
+    spec, scenario, _, tree, controller = _offset_free(tmp_path, "float32", CALM_WIND)
+    log = fly(spec, scenario, controller, tree, plant="builtin")
+    expected = 0.2 * np.array([-4.0, 0.0]) / spec.vehicle.mass_kg
+    estimate = np.array([log.array("dx_est")[-1], log.array("dy_est")[-1]])
+    assert np.abs(estimate - expected).max() < 0.01, estimate
+    assert np.all(np.abs(log.array("dx_est")) <= 2.5) and np.all(np.abs(log.array("dy_est")) <= 2.5)
+    figures = metrics(log, spec, scenario)
+    assert figures["final_error_m"] < 0.005
+    paper = load_spec(PAPER_TOML)
+    data = paper_dict()
+    data["scenario"].update(CALM_WIND)
+    windy = parse_scenario(data)
+    paper_tree = build_tree(solve(formulate(paper)), paper)
+    paper_c = load(write_directory(render_files(paper_tree, paper), tmp_path / "paper"))
+    paper_figures = metrics(fly(paper, windy, paper_c, paper_tree), paper, windy)
+    assert paper_figures["final_error_m"] > 10 * figures["final_error_m"]
+
+
+def test_offset_free_fixed_point_flight_with_its_estimator(tmp_path: Path) -> None:
+    """real = "fixed" with [disturbance]: the integer estimator flies as the float one."""
+    spec, scenario, _, tree, controller = _offset_free(tmp_path, "fixed", CALM_WIND)
+    assert "estimator" in controller.report["error_bound"]
+    log = fly(spec, scenario, controller, tree, plant="builtin")  # law within its bound
+    figures = metrics(log, spec, scenario)
+    assert figures["final_error_m"] < 0.005 and figures["status_counts"] == {
+        "0": figures["ticks"]}
+    assert log.array("d_twin_diff").max() < 1e-2    # the float64 twin, on the same inputs

@@ -146,6 +146,11 @@ def test_empc_refuses_damaged_files(built) -> None:
     newer += struct.pack("<I", zlib.crc32(newer))
     with pytest.raises(TreeError, match="newer"):
         loads(bytes(newer))
+    older = bytearray(blob[:-4])                  # a 0.1 file: refused with what to do
+    struct.pack_into("<H", older, 4, 1)
+    older += struct.pack("<I", zlib.crc32(older))
+    with pytest.raises(TreeError, match=r"older empc-gen .* rebuild it"):
+        loads(bytes(older))
 
 
 # --- regions without vertices (more than 6 reduced parameters) --------------------------

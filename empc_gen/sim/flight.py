@@ -20,16 +20,23 @@ from empc_gen import bezier
 from empc_gen.bezier import FloatArray
 from empc_gen.build import Controller
 from empc_gen.errors import EmpcError
+from empc_gen.estimator import StepLogic
 from empc_gen.formulate import theta_from
 from empc_gen.reference import Trajectory, horizon_points
+from empc_gen.sim.implicit import OnlineController
 from empc_gen.sim.quadrotor import Airframe, Quadrotor
 from empc_gen.sim.rotorpy_plant import RotorPyQuadrotor
 from empc_gen.sim.scenario import Scenario
+from empc_gen.sim.sensors import Latency, MeasurementNoise
+from empc_gen.sim.wind import Wind
 from empc_gen.spec import Spec
 from empc_gen.tree import SearchTree
 
 INNER_RATE_HZ = 500.0
 SETTLE_ERROR_M = 0.2
+STEADY_AFTER_SETTLE_S = 3.0
+# With [disturbance]: the C's estimate, and how far the Python twin's (float64) is from it.
+ESTIMATE_COLUMNS = ("dx_est", "dy_est", "d_twin_diff")
 
 
 class SimulationError(EmpcError):
@@ -89,15 +96,61 @@ class FlightLog:
 
 def reference_velocity(trajectory: Trajectory, t: float) -> FloatArray:
     """Return dw/dt at t (zero after the end, where the end point is held)."""
+    return reference_derivative(trajectory, t, 1)
+
+
+def reference_derivative(trajectory: Trajectory, t: float, order: int) -> FloatArray:
+    """Return the order-th time derivative of the reference at t (zero after the end)."""
     starts = trajectory.starts_s
     if t >= starts[-1]:
         return np.zeros(2)
     k = int(np.searchsorted(starts, t, side="right") - 1)
     seg = trajectory.segments[k]
-    deriv = seg.degree * np.diff(seg.points, axis=1) / seg.duration_s
-    if deriv.shape[1] == 0:
-        return np.zeros(2)
+    deriv = np.asarray(seg.points, dtype=float)
+    for level in range(order):
+        if deriv.shape[1] <= 1:
+            return np.zeros(2)
+        deriv = (seg.degree - level) * np.diff(deriv, axis=1) / seg.duration_s
     return np.asarray(bezier.evaluate(deriv, (t - starts[k]) / seg.duration_s))
+
+
+@dataclass(frozen=True)
+class AccelerationExcess:
+    """Where the reference's own acceleration leaves the bounds the law can command."""
+
+    t_s: float
+    axis: str
+    accel_mps2: float
+    limit_mps2: float
+
+
+def reference_excess(spec: Spec, scenario: Scenario) -> tuple[float, list[AccelerationExcess]]:
+    """Return the reference's largest |acceleration| and the stretches it cannot follow.
+
+    A reference is followable only where its acceleration lies in the command's box
+    shrunk by the disturbance bound (the command must also cancel d):
+    ``[accel_min + bound, accel_max - bound]`` per axis. Checked at the controller's
+    ticks; each stretch of consecutive ticks outside is reported once, at its worst.
+    """
+    rate = spec.codegen.rate_hz
+    bound = (np.array(spec.disturbance.bound_mps2) if spec.disturbance is not None
+             else np.zeros(2))
+    lo, hi = np.array(spec.mpc.accel_min) + bound, np.array(spec.mpc.accel_max) - bound
+    times = np.arange(round(scenario.trajectory.duration_s * rate) + 1) / rate
+    accel = np.array([reference_derivative(scenario.trajectory, t, 2) for t in times])
+    excesses: list[AccelerationExcess] = []
+    for axis in range(2):
+        outside = (accel[:, axis] < lo[axis]) | (accel[:, axis] > hi[axis])
+        edges = np.flatnonzero(np.diff(np.r_[0, outside.astype(int), 0]))
+        for start, stop in zip(edges[::2], edges[1::2], strict=True):
+            worst = start + int(np.argmax(np.abs(accel[start:stop, axis])))
+            value = float(accel[worst, axis])
+            excesses.append(AccelerationExcess(t_s=float(times[worst]), axis="xy"[axis],
+                                               accel_mps2=value,
+                                               limit_mps2=float(hi[axis] if value > 0
+                                                                else lo[axis])))
+    return float(np.abs(accel).max()) if len(accel) else 0.0, sorted(
+        excesses, key=lambda x: x.t_s)
 
 
 def flatness(accel: FloatArray, yaw: float, mass: float, gravity: float) -> tuple[float, ...]:
@@ -109,7 +162,8 @@ def flatness(accel: FloatArray, yaw: float, mass: float, gravity: float) -> tupl
     return float(roll), float(pitch), float(thrust)
 
 
-def fly(spec: Spec, scenario: Scenario, controller: Controller, tree: SearchTree,
+def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineController,
+        tree: SearchTree,
         airframe: Airframe | None = None, *, duration_s: float | None = None,
         agreement_tol: float | None = None, plant: str = "builtin",
         faults: tuple[Fault, ...] = ()) -> FlightLog:
@@ -118,8 +172,9 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller, tree: SearchTree
     Parameters
     ----------
     spec, scenario : Spec, Scenario
-    controller : Controller
-        The compiled C (``empc_gen.build.load``).
+    controller : Controller or OnlineController
+        The compiled C (``empc_gen.build.load``), or the same formulation solved online
+        (`empc_gen.sim.implicit.OnlineController`, floating-point specs).
     tree : SearchTree
         The same law in Python, evaluated beside the C every tick.
     airframe : Airframe, optional
@@ -144,27 +199,42 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller, tree: SearchTree
     af = airframe or Airframe(mass_kg=spec.vehicle.mass_kg, gravity=spec.vehicle.gravity)
     start = np.array([*scenario.initial_position_m, -scenario.altitude_m])
     start_v = np.array([*scenario.initial_velocity_mps, 0.0])
+    wind = Wind(scenario.wind_config(), dt)
     vehicle: Quadrotor | RotorPyQuadrotor
     if plant == "builtin":
-        vehicle = Quadrotor(af, start, start_v, scenario.yaw_rad)
+        vehicle = Quadrotor(scenario.plant_airframe(af), start, start_v, scenario.yaw_rad,
+                            wind=wind)
     elif plant in ("rotorpy", "rotorpy-drag"):
-        vehicle = RotorPyQuadrotor(start, start_v, scenario.yaw_rad, aero=plant == "rotorpy-drag")
+        vehicle = RotorPyQuadrotor(start, start_v, scenario.yaw_rad,
+                                   aero=plant == "rotorpy-drag", wind=wind,
+                                   mass_scale=scenario.mass_scale)
     else:
         raise SimulationError(f"unknown plant {plant!r}: builtin, rotorpy or rotorpy-drag")
+    noise = MeasurementNoise(scenario.position_noise_m, scenario.velocity_noise_mps,
+                             scenario.seed)
+    latency = Latency(scenario.latency_ticks)
     horizon, m = spec.mpc.horizon_s, spec.mpc.reference_degree
     ticks = round((duration_s or scenario.duration_s) * rate) + 1
-    log = FlightLog()
+    estimating = spec.disturbance is not None
+    log = FlightLog(columns=FlightLog.columns + (ESTIMATE_COLUMNS if estimating else ()))
+    controller.init()
+    twin = StepLogic(spec, tree.first_move)  # the Python step, its own estimate in float64
+    bound = np.array(spec.disturbance.bound_mps2) if spec.disturbance is not None else 0.0
     stale: FloatArray | None = None
     u = 2.0**-24 if spec.codegen.real == "float32" else 2.0**-53
     fixed = spec.codegen.real == "fixed"
+    if fixed and not isinstance(controller, Controller):
+        raise SimulationError("a fixed-point spec flies its compiled controller only")
     fixed_bound = (float(controller.report["error_bound"]["wide"]["step_first_move_mps2"])
-                   if fixed else 0.0)
+                   if isinstance(controller, Controller) and fixed else 0.0)
     for tick in range(ticks):
         t = tick / rate                                   # exact tick times: k / rate
         position, velocity, attitude = vehicle.position, vehicle.velocity, vehicle.attitude
         reference = horizon_points(scenario.trajectory, t, horizon, m)
         yaw = attitude[2]
-        measured = np.r_[position[:2], velocity[:2]]
+        # What the controller sees: noisy, then delayed (the sensor's noise travels with
+        # its sample). Yaw is the inner loop's, measured exactly.
+        measured = latency.push(noise.apply(np.r_[position[:2], velocity[:2]]))
         for fault in faults:
             if fault.kind == "stale_measurement" and fault.start_s <= t and stale is None:
                 stale = measured.copy()
@@ -179,11 +249,18 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller, tree: SearchTree
             elif fault.kind == "out_of_domain":
                 measured = measured + np.array([fault.size_m, 0.0, 0.0, 0.0])
         command = controller.step(measured[:2], measured[2:], yaw, reference.reshape(-1))
-        if fixed:  # the law at the inputs the C received (round(x 2^q)), within its bound
+        twin.step(measured[:2], measured[2:], yaw, reference.reshape(-1))
+        state = controller.state()
+        # The law at the C's own theta (its estimate included), within its rounding bound;
+        # the C clamps d to the bound as its real type holds it (float32(2.2) > 2.2), one
+        # rounding the tolerance covers, so the estimate is clipped to the exact bound.
+        estimate = (np.clip(state.disturbance, -bound, bound)
+                    if state.disturbance is not None else None)
+        if fixed and isinstance(controller, Controller):  # the inputs it got: round(x 2^q)
             theta = theta_from(_quantised(controller, measured), _quantised(
-                controller, reference), spec)
+                controller, reference), spec, estimate)
         else:
-            theta = theta_from(measured, reference, spec)
+            theta = theta_from(measured, reference, spec, estimate)
         status, accel_py = tree.first_move(theta)
         if status == 0:
             tol = agreement_tol if agreement_tol is not None else (
@@ -199,9 +276,13 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller, tree: SearchTree
             raise SimulationError(f"t = {t:.2f} s: C status {command.status}, Python {status}")
         w = scenario.trajectory.position(t)
         wv = reference_velocity(scenario.trajectory, t)
-        log.rows.append([t, *position, *velocity[:2], *w, *wv, *command.accel, command.roll,
-                         command.pitch, attitude[0], attitude[1], yaw, command.thrust,
-                         command.status, diff])
+        row = [t, *position, *velocity[:2], *w, *wv, *command.accel, command.roll,
+               command.pitch, attitude[0], attitude[1], yaw, command.thrust, command.status,
+               diff]
+        if estimating and state.disturbance is not None:
+            row += [*state.disturbance,
+                    float(np.abs(state.disturbance - twin.state.disturbance).max())]
+        log.rows.append(row)
         if tick == ticks - 1:
             break
         for _ in range(substeps):                        # zero-order hold over the period
@@ -240,7 +321,17 @@ def metrics(log: FlightLog, spec: Spec, scenario: Scenario,
     status = log.array("status").astype(int)
     counts = {str(k): int(v) for k, v in zip(*np.unique(status, return_counts=True),
                                              strict=True)}
+    steady = ((t >= settle_time + STEADY_AFTER_SETTLE_S) & (t < t_f - horizon)
+              if settle_time is not None else np.zeros(len(t), dtype=bool))
+    estimate: dict[str, Any] = {}
+    if "dx_est" in log.columns:
+        estimate = {"disturbance_estimate_final_mps2": [float(log.array("dx_est")[-1]),
+                                                        float(log.array("dy_est")[-1])],
+                    "max_estimate_twin_diff_mps2": float(log.array("d_twin_diff").max())}
     return {
+        **estimate,
+        "steady_rms_m": float(np.sqrt(np.mean(error[steady] ** 2))) if steady.any() else None,
+        "reference_accel_max_mps2": reference_excess(spec, scenario)[0],
         "rate_hz": spec.codegen.rate_hz,
         "controller": "c",
         "plant": plant,
@@ -311,6 +402,14 @@ def plot(log: FlightLog, out: Path) -> list[Path]:
                title=f"{name.capitalize()} command and tracking (Fig. {fig_no})")
         ax.legend()
         save(fig, f"{name}.png")
+
+    if "dx_est" in log.columns:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        ax.plot(t, log.array("dx_est"), "C0", label="d_x estimate")
+        ax.plot(t, log.array("dy_est"), "C1", label="d_y estimate")
+        ax.set(xlabel="t (s)", ylabel="m/s^2", title="Acceleration-disturbance estimate")
+        ax.legend()
+        save(fig, "disturbance.png")
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     error = np.hypot(log.array("x") - log.array("ref_x"), log.array("y") - log.array("ref_y"))

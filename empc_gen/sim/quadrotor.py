@@ -8,6 +8,24 @@ Frame as in eq. 5: x, y horizontal, z down; the thrust u acts along -z of the bo
 integrated as ZYX Euler angles with body rates, ``I w' = tau - w x I w``. Thrust and
 torques follow their commands through a first-order lag (the motors). Integration is
 classical Runge-Kutta at the inner-loop rate.
+
+Disturbances (all off by default, which leaves the model exactly as above):
+
+- Aerodynamic drag on the velocity relative to the air, ``v_a = v - v_wind``:
+  rotor drag, linear in the airspeed and acting in the rotor plane,
+  ``F_r = -c_r (v_a - (b3 . v_a) b3)`` with ``b3 = R e3`` (the body z axis), i.e.
+  ``-c_r R diag(1, 1, 0) R^T v_a`` (the blade-flapping / induced "H-force" drag of
+  Mahony, Kumar and Corke, "Multirotor aerial vehicles", IEEE RAM 2012, and Faessler,
+  Franchi and Scaramuzza, "Differential flatness of quadrotor dynamics subject to rotor
+  drag", IEEE RA-L 2018, with equal in-plane coefficients and none along b3; taken
+  constant, not scaled with rotor speed), plus an optional isotropic parasitic
+  (body) drag ``F_p = -c_p |v_a| v_a``. ``c_r`` = `Airframe.drag_coefficient` in
+  N/(m/s) = kg/s (RotorPy's hummingbird, 0.5 kg, has ``4 k_d omega_hover`` = 0.22 kg/s),
+  ``c_p`` = `Airframe.quadratic_drag_coefficient` in N/(m/s)^2 = kg/m.
+- Wind (`empc_gen.sim.wind.Wind`): sampled at the start of each inner step and held
+  over it; it acts only through the drag.
+- A mass mismatch: the body's true mass is ``mass_kg * mass_scale`` while the inner
+  loop (and the controller) use ``mass_kg``.
 """
 
 from __future__ import annotations
@@ -17,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from empc_gen.bezier import FloatArray
+from empc_gen.sim.wind import Wind
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -33,6 +52,23 @@ class Airframe:
     attitude_damping: float = 0.9
     altitude_natural_hz: float = 0.5
     altitude_damping: float = 1.0
+    drag_coefficient: float = 0.0            # rotor drag c_r, N/(m/s), in the rotor plane
+    quadratic_drag_coefficient: float = 0.0  # parasitic drag c_p, N/(m/s)^2, isotropic
+    mass_scale: float = 1.0                  # true mass = mass_kg * mass_scale
+
+    def __post_init__(self) -> None:
+        for name in ("drag_coefficient", "quadratic_drag_coefficient"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"Airframe.{name}: must be finite and >= 0, got {value!r}")
+        if not (np.isfinite(self.mass_scale) and self.mass_scale > 0):
+            raise ValueError(f"Airframe.mass_scale: must be finite and > 0, "
+                             f"got {self.mass_scale!r}")
+
+    @property
+    def true_mass_kg(self) -> float:
+        """Return the body's mass, ``mass_kg * mass_scale`` (the inner loop uses mass_kg)."""
+        return self.mass_kg * self.mass_scale
 
 
 def rotation(roll: float, pitch: float, yaw: float) -> FloatArray:
@@ -54,11 +90,18 @@ POS, VEL, EUL, RATE, THRUST, TORQUE = (slice(0, 3), slice(3, 6), slice(6, 9), sl
 
 
 class Quadrotor:
-    """The plant and its inner loop, stepped at a fixed rate."""
+    """The plant and its inner loop, stepped at a fixed rate.
+
+    ``wind``, if given, is advanced by one of its steps per `step` (its ``dt`` should be
+    the inner step); ``wind_mps`` is the air's velocity acting over the next step.
+    """
 
     def __init__(self, airframe: Airframe, position: FloatArray, velocity: FloatArray,
-                 yaw: float) -> None:
+                 yaw: float, *, wind: Wind | None = None) -> None:
         self.af = airframe
+        self.wind = wind
+        self.wind_mps = wind.velocity if wind is not None else np.zeros(3)
+        self._drag = airframe.drag_coefficient > 0 or airframe.quadratic_drag_coefficient > 0
         self.inertia = np.array(airframe.inertia)
         self.state = np.zeros(16)
         self.state[POS] = position
@@ -73,13 +116,26 @@ class Quadrotor:
         w = x[RATE]
         dx = np.zeros(16)
         dx[POS] = x[VEL]
-        dx[VEL] = af.gravity * E3 - x[THRUST] / af.mass_kg * rotation(roll, pitch, yaw) @ E3
+        b3 = rotation(roll, pitch, yaw) @ E3
+        mass = af.mass_kg * af.mass_scale
+        dx[VEL] = af.gravity * E3 - x[THRUST] / mass * b3
+        if self._drag:
+            dx[VEL] += self.drag_force(x[VEL], b3) / mass
         sr, cr, tp, cp = np.sin(roll), np.cos(roll), np.tan(pitch), np.cos(pitch)
         dx[EUL] = np.array([[1, sr * tp, cr * tp], [0, cr, -sr], [0, sr / cp, cr / cp]]) @ w
         dx[RATE] = (x[TORQUE] - np.cross(w, self.inertia * w)) / self.inertia
         dx[THRUST] = (thrust_cmd - x[THRUST]) / af.motor_time_constant_s
         dx[TORQUE] = (torque_cmd - x[TORQUE]) / af.motor_time_constant_s
         return dx
+
+    def drag_force(self, velocity: FloatArray, b3: FloatArray) -> FloatArray:
+        """Return the drag force (N, world frame) at a velocity, body z axis b3 (world)."""
+        af = self.af
+        air = velocity - self.wind_mps
+        force = -af.drag_coefficient * (air - (b3 @ air) * b3)
+        if af.quadratic_drag_coefficient > 0:
+            force = force - af.quadratic_drag_coefficient * np.linalg.norm(air) * air
+        return np.asarray(force)
 
     def inner_loop(self, roll_cmd: float, pitch_cmd: float, yaw_cmd: float,
                    altitude_m: float) -> tuple[float, FloatArray]:
@@ -106,6 +162,8 @@ class Quadrotor:
         k3 = self.derivative(x + dt / 2 * k2, thrust, torque)
         k4 = self.derivative(x + dt * k3, thrust, torque)
         self.state = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if self.wind is not None:
+            self.wind_mps = self.wind.step()
 
     @property
     def position(self) -> FloatArray:

@@ -8,6 +8,13 @@ commands collective thrust and attitude through the ``cmd_ctatt`` abstraction (R
 own attitude loop and motors), and keeps the altitude with the same PD law as the
 builtin inner loop. RotorPy's hummingbird parameters, with or without its aerodynamic
 drag.
+
+Wind (`empc_gen.sim.wind.Wind`, in the controller's NED-like frame) is written into
+RotorPy's state as ``state["wind"] = NED_TO_ENU @ v_wind`` before every inner step and
+held over it (RotorPy keeps it constant through its integration). RotorPy applies wind
+only through its aerodynamic model, so it acts with ``aero=True`` (``--plant
+rotorpy-drag``) and has no effect with ``aero=False``. ``mass_scale`` multiplies
+RotorPy's mass (not its inertia) while the altitude loop keeps the nominal mass.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import EmpcError
 from empc_gen.sim.quadrotor import rotation
+from empc_gen.sim.wind import Wind
 
 NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])
@@ -29,22 +37,36 @@ class RotorPyQuadrotor:
     """RotorPy's hummingbird behind the same interface as `empc_gen.sim.quadrotor.Quadrotor`."""
 
     def __init__(self, position: FloatArray, velocity: FloatArray, yaw: float, *,
-                 aero: bool) -> None:
+                 aero: bool, wind: Wind | None = None, mass_scale: float = 1.0) -> None:
         try:
             from rotorpy.vehicles.hummingbird_params import quad_params
             from rotorpy.vehicles.multirotor import Multirotor
         except ImportError:
             raise EmpcError("--plant rotorpy needs RotorPy: pip install rotorpy==3.0.0") from None
+        if not (np.isfinite(mass_scale) and mass_scale > 0):
+            raise EmpcError(f"mass_scale: must be finite and > 0, got {mass_scale!r}")
         self.params = dict(quad_params)
-        self.mass = float(self.params["mass"])
+        self.mass = float(self.params["mass"])        # what the altitude loop believes
+        self.params["mass"] = self.mass * mass_scale  # what RotorPy flies
+        self.wind = wind
         hover = np.sqrt(self.mass * 9.81 / (4 * self.params["k_eta"]))
         R = NED_TO_ENU @ rotation(0.0, 0.0, yaw) @ FRD_TO_FLU
         self.state = {"x": NED_TO_ENU @ np.asarray(position, dtype=float),
                       "v": NED_TO_ENU @ np.asarray(velocity, dtype=float),
                       "q": Rotation.from_matrix(R).as_quat(), "w": np.zeros(3),
-                      "wind": np.zeros(3), "rotor_speeds": np.full(4, hover)}
+                      "wind": self._enu_wind(), "rotor_speeds": np.full(4, hover)}
         self.vehicle = Multirotor(self.params, initial_state=self.state,
                                   control_abstraction="cmd_ctatt", aero=aero)
+
+    def _enu_wind(self) -> FloatArray:
+        if self.wind is None:
+            return np.zeros(3)
+        return np.asarray(NED_TO_ENU @ self.wind.velocity)
+
+    @property
+    def wind_mps(self) -> FloatArray:
+        """The wind acting over the next step, in the controller's frame."""
+        return np.asarray(NED_TO_ENU.T @ self.state["wind"])
 
     def _ned_attitude(self) -> FloatArray:
         R_enu = Rotation.from_quat(self.state["q"]).as_matrix()
@@ -64,6 +86,9 @@ class RotorPyQuadrotor:
         R_des = NED_TO_ENU @ rotation(roll_cmd, pitch_cmd, yaw_cmd) @ FRD_TO_FLU
         control = {"cmd_thrust": float(thrust), "cmd_q": Rotation.from_matrix(R_des).as_quat()}
         self.state = self.vehicle.step(self.state, control, dt)
+        if self.wind is not None:
+            self.wind.step()
+            self.state["wind"] = self._enu_wind()
 
     @property
     def position(self) -> FloatArray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -12,8 +12,20 @@ import numpy as np
 
 from empc_gen.errors import SpecError, TrajectoryError
 from empc_gen.reference import Trajectory
+from empc_gen.sim.quadrotor import Airframe
+from empc_gen.sim.wind import DEFAULT_GUST_AIRSPEED_MPS, WindConfig, dryden_length_m
 
 MAX_FLIGHT_S = 3600.0
+# Upper bounds of the disturbance fields: physical ranges, not tuning limits.
+MAX_WIND_MPS = 50.0           # mean wind speed (storm)
+MAX_GUST_RMS_MPS = 20.0
+MAX_GUST_LENGTH_M = 10_000.0
+MAX_GUST_AIRSPEED_MPS = 100.0
+MAX_DRAG_COEFFICIENT = 100.0  # N/(m/s)
+MAX_NOISE = 100.0             # m, m/s
+MAX_LATENCY_TICKS = 1000
+MASS_SCALE_RANGE = (0.1, 10.0)
+MAX_SEED = 2**63 - 1
 
 
 @dataclass(frozen=True)
@@ -35,6 +47,33 @@ class Scenario:
 
     An optional ``stop_decel_mps2`` appends a smooth stop to the reference
     (`Trajectory.with_stop`) instead of holding the end point at speed.
+
+    Disturbances, all optional and off by default (the plant side; the flight loop
+    wires them with `wind_config`, `plant_airframe`, `empc_gen.sim.sensors`):
+
+    wind_mps : (float, float)
+        Mean wind (x, y), the air's velocity (where it blows to), m/s; |w| <= 50.
+    gust_rms_mps : float
+        Dryden gust intensity per horizontal axis, m/s RMS (`empc_gen.sim.wind`); 0 = none.
+    gust_length_m : float
+        Dryden scale length L, m; default MIL-F-8785C's low-altitude ``L_u`` at
+        ``altitude_m`` (`dryden_length_m`: 67.4 m at 10 m).
+    gust_airspeed_mps : float
+        V of the gust spectrum (correlation time L / V), m/s; default the mean wind
+        speed, at least 5 m/s (a vehicle crossing still air sweeps the field at its own
+        speed, 4.8 m/s at the paper's cruise).
+    drag_coefficient : float
+        Builtin plant rotor drag, N/(m/s) = kg/s, on the velocity relative to the air
+        (`empc_gen.sim.quadrotor`); 0 = off. RotorPy keeps its own drag (``rotorpy-drag``).
+    position_noise_m, velocity_noise_mps : float
+        Standard deviation of the white measurement noise on x, y and vx, vy.
+    latency_ticks : int
+        The controller sees the measurement from this many ticks ago.
+    mass_scale : float
+        The plant's true mass over the nominal the controller believes, in [0.1, 10].
+    seed : int
+        Seed of the gusts (``default_rng(seed)``) and of the measurement noise (an
+        independent stream from the same seed).
     """
 
     trajectory: Trajectory
@@ -43,6 +82,27 @@ class Scenario:
     duration_s: float
     altitude_m: float
     yaw_rad: float
+    wind_mps: tuple[float, float] = (0.0, 0.0)
+    gust_rms_mps: float = 0.0
+    gust_length_m: float = dryden_length_m(10.0)
+    gust_airspeed_mps: float = DEFAULT_GUST_AIRSPEED_MPS
+    drag_coefficient: float = 0.0
+    position_noise_m: float = 0.0
+    velocity_noise_mps: float = 0.0
+    latency_ticks: int = 0
+    mass_scale: float = 1.0
+    seed: int = 0
+
+    def wind_config(self) -> WindConfig:
+        """Return the wind this scenario flies in (`empc_gen.sim.wind.Wind` takes it)."""
+        return WindConfig(mean_mps=self.wind_mps, gust_rms_mps=self.gust_rms_mps,
+                          gust_length_m=self.gust_length_m,
+                          airspeed_mps=self.gust_airspeed_mps, seed=self.seed)
+
+    def plant_airframe(self, nominal: Airframe) -> Airframe:
+        """Return the builtin plant's airframe: the nominal one with this drag and mass."""
+        return replace(nominal, drag_coefficient=self.drag_coefficient,
+                       mass_scale=self.mass_scale)
 
 
 def _fail(source: str, key: str, problem: str) -> SpecError:
@@ -68,13 +128,60 @@ def _number(table: dict[str, Any], key: str, source: str, *, positive: bool) -> 
     return float(value)
 
 
+def _bounded(table: dict[str, Any], key: str, source: str, default: float, low: float,
+             high: float, *, open_low: bool = False) -> float:
+    """Return an optional number in [low, high] (or (low, high] with open_low)."""
+    if key not in table:
+        return default
+    value = _number(table, key, source, positive=False)
+    if value > high or value < low or (open_low and value == low):
+        interval = f"{'(' if open_low else '['}{low:g}, {high:g}]"
+        raise _fail(source, key, f"must be in {interval}, got {table[key]!r}")
+    return value
+
+
+def _integer(table: dict[str, Any], key: str, source: str, high: int) -> int:
+    """Return an optional integer in [0, high], 0 if absent."""
+    value = table.get(key, 0)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _fail(source, key, f"expected an integer, got {value!r}")
+    if not 0 <= value <= high:
+        raise _fail(source, key, f"must be in [0, {high}], got {value!r}")
+    return value
+
+
+def _disturbances(table: dict[str, Any], source: str, altitude_m: float) -> dict[str, Any]:
+    """Validate the optional disturbance fields; return them with their defaults."""
+    wind = _pair(table, "wind_mps", source) if "wind_mps" in table else (0.0, 0.0)
+    if math.hypot(*wind) > MAX_WIND_MPS:
+        raise _fail(source, "wind_mps", f"speed must be <= {MAX_WIND_MPS:g} m/s, "
+                    f"got {table['wind_mps']!r}")
+    return dict(
+        wind_mps=wind,
+        gust_rms_mps=_bounded(table, "gust_rms_mps", source, 0.0, 0.0, MAX_GUST_RMS_MPS),
+        gust_length_m=_bounded(table, "gust_length_m", source, dryden_length_m(altitude_m),
+                               0.0, MAX_GUST_LENGTH_M, open_low=True),
+        gust_airspeed_mps=_bounded(table, "gust_airspeed_mps", source,
+                                   max(math.hypot(*wind), DEFAULT_GUST_AIRSPEED_MPS), 0.0,
+                                   MAX_GUST_AIRSPEED_MPS, open_low=True),
+        drag_coefficient=_bounded(table, "drag_coefficient", source, 0.0, 0.0,
+                                  MAX_DRAG_COEFFICIENT),
+        position_noise_m=_bounded(table, "position_noise_m", source, 0.0, 0.0, MAX_NOISE),
+        velocity_noise_mps=_bounded(table, "velocity_noise_mps", source, 0.0, 0.0, MAX_NOISE),
+        latency_ticks=_integer(table, "latency_ticks", source, MAX_LATENCY_TICKS),
+        mass_scale=_bounded(table, "mass_scale", source, 1.0, *MASS_SCALE_RANGE),
+        seed=_integer(table, "seed", source, MAX_SEED))
+
+
 def parse_scenario(data: dict[str, Any], source: str = "<spec>") -> Scenario:
     """Validate the ``[scenario]`` table of a parsed spec document."""
     table = data.get("scenario")
     if not isinstance(table, dict):
         raise SpecError(f"{source}: [scenario]: missing; `empc-gen sim` needs a scenario table")
     known = {"segments", "initial_position_m", "initial_velocity_mps", "duration_s",
-             "altitude_m", "yaw_rad", "stop_decel_mps2"}
+             "altitude_m", "yaw_rad", "stop_decel_mps2", "wind_mps", "gust_rms_mps",
+             "gust_length_m", "gust_airspeed_mps", "drag_coefficient", "position_noise_m",
+             "velocity_noise_mps", "latency_ticks", "mass_scale", "seed"}
     for key in table:
         if key not in known:
             raise _fail(source, key, f"unknown field (value {table[key]!r})")
@@ -111,12 +218,14 @@ def parse_scenario(data: dict[str, Any], source: str = "<spec>") -> Scenario:
     if duration < trajectory.duration_s:
         raise _fail(source, "duration_s", f"must cover the reference ({trajectory.duration_s} s),"
                     f" got {duration!r}")
+    altitude = _number(table, "altitude_m", source, positive=True)
     return Scenario(trajectory=trajectory,
                     initial_position_m=_pair(table, "initial_position_m", source),
                     initial_velocity_mps=_pair(table, "initial_velocity_mps", source),
                     duration_s=duration,
-                    altitude_m=_number(table, "altitude_m", source, positive=True),
-                    yaw_rad=_number(table, "yaw_rad", source, positive=False))
+                    altitude_m=altitude,
+                    yaw_rad=_number(table, "yaw_rad", source, positive=False),
+                    **_disturbances(table, source, altitude))
 
 
 def load_scenario(path: str | Path) -> Scenario:

@@ -2,7 +2,8 @@
  * -DCTL_TABLES). Each input is read as doubles: theta, then x, y, vx, vy, yaw; a byte
  * pattern picks special values (NaN, +-Inf, subnormal, huge) for some of them. Every
  * output must be finite, the step's command within the spec's acceleration bounds and
- * a level-or-bounded attitude, the status one of the documented codes.
+ * a level-or-bounded attitude, the status one of the documented codes. Each input runs
+ * two steps from a fresh state (the first records, the second runs the estimator).
  * With -DCTL_FIXED (real = "fixed") the input is raw int32 values instead, any bit
  * pattern, and -DCTL_ACCEL_Q16 gives the largest |acceleration bound| in Q16. */
 #include <math.h>
@@ -17,6 +18,7 @@
 #define FN(x) CAT(CTL_PREFIX, x)
 #define REAL CAT(CTL_PREFIX, real_t)
 #define COMMAND CAT(CTL_PREFIX, command_t)
+#define STATE CAT(CTL_PREFIX, state_t)
 #define N_IN (CTL_N_THETA + 5)
 
 static double special(uint8_t code, double x)
@@ -39,6 +41,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     int32_t in[N_IN];
     REAL theta[CTL_N_THETA], z[CTL_N_Z], pos[2], vel[2], ref[CTL_N_THETA - 4];
     COMMAND cmd;
+    STATE state;
     size_t i;
     int status;
     memset(in, 0, sizeof in);
@@ -67,7 +70,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     pos[1] = in[CTL_N_THETA + 1];
     vel[0] = in[CTL_N_THETA + 2];
     vel[1] = in[CTL_N_THETA + 3];
-    status = FN(step)(pos, vel, in[CTL_N_THETA + 4], ref, &cmd);
+    FN(init)(&state);  /* two steps per input: the first records, the second estimates */
+    (void)FN(step)(&state, pos, vel, in[CTL_N_THETA + 4], ref, &cmd);
+    status = FN(step)(&state, pos, vel, in[CTL_N_THETA + 4], ref, &cmd);
     if (status != 0 && status != -2) {
         abort();
     }
@@ -88,6 +93,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     double in[N_IN];
     REAL theta[CTL_N_THETA], z[CTL_N_Z], pos[2], vel[2], ref[CTL_N_THETA - 4];
     COMMAND cmd;
+    STATE state;
     size_t i;
     int status;
     memset(in, 0, sizeof in);
@@ -121,7 +127,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     pos[1] = (REAL)in[CTL_N_THETA + 1];
     vel[0] = (REAL)in[CTL_N_THETA + 2];
     vel[1] = (REAL)in[CTL_N_THETA + 3];
-    status = FN(step)(pos, vel, (REAL)in[CTL_N_THETA + 4], ref, &cmd);
+    FN(init)(&state);  /* two steps per input: the first records, the second estimates */
+    (void)FN(step)(&state, pos, vel, (REAL)in[CTL_N_THETA + 4], ref, &cmd);
+    status = FN(step)(&state, pos, vel, (REAL)in[CTL_N_THETA + 4], ref, &cmd);
     if (status != 0 && status != -1 && status != -2) {
         abort();
     }

@@ -1,0 +1,77 @@
+"""The implicit controller: the same formulation solved online, one QP per tick.
+
+`OnlineController` has the interface of the compiled `empc_gen.build.Controller` that
+`empc_gen.sim.flight.fly` uses (``init``, ``step``, ``state``, ``report``): at each tick
+it forms theta as ``<name>_step`` does (the estimator's twin, `empc_gen.estimator`),
+solves the mpQP at that theta exactly (`empc_gen.verify.ExactQP`: DAQP, its active set
+certified and polished), takes the first move ``u = x''(0) - d`` (eq. 14) clamped to the
+bounds, and maps it to attitude by eq. 5. It is the oracle the explicit controller must
+match in flight: the same law, with no region, tree or table in between.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from empc_gen.bezier import FloatArray
+from empc_gen.build import Command, State
+from empc_gen.estimator import STATUS_NONFINITE, StepLogic
+from empc_gen.formulate import MPQP
+from empc_gen.spec import N_AXES, Spec
+from empc_gen.tree import STATUS_DOMAIN, STATUS_OK, accel_rows
+from empc_gen.verify import ExactQP
+
+
+class OnlineController:
+    """One exact QP per tick, behind the compiled controller's interface (float64)."""
+
+    def __init__(self, spec: Spec, mpqp: MPQP) -> None:
+        self.spec, self.mpqp = spec, mpqp
+        self.qp = ExactQP(mpqp)
+        self.W_z, self.W_t = accel_rows(spec, mpqp.n_z, mpqp.n_theta)
+        self.lo, self.hi = np.array(spec.mpc.accel_min), np.array(spec.mpc.accel_max)
+        self.logic = StepLogic(spec, self.first_move)
+        self.report: dict[str, Any] = {"name": spec.name, "real": "float64"}
+        self.real = "float64"
+        self.qp_failures = 0
+
+    def first_move(self, theta: FloatArray) -> tuple[int, FloatArray]:
+        """Return (status, u) at theta: the QP's first move, clamped to the bounds."""
+        if not np.all(np.isfinite(theta)):
+            return STATUS_NONFINITE, np.zeros(N_AXES)
+        if not self.mpqp.in_domain(theta):
+            return STATUS_DOMAIN, np.zeros(N_AXES)
+        z = self.qp(theta)
+        if z is None:                     # never seen; counted, and flown as a hover
+            self.qp_failures += 1
+            return STATUS_DOMAIN, np.zeros(N_AXES)
+        return STATUS_OK, np.clip(self.W_z @ z + self.W_t @ theta, self.lo, self.hi)
+
+    def init(self) -> None:
+        """``<name>_init``."""
+        self.logic.init()
+
+    def state(self) -> State:
+        """Return the step's state, as `empc_gen.build.Controller.state` gives it."""
+        s = self.logic.state
+        estimating = self.spec.disturbance is not None
+        return State(command=s.command.copy(),
+                     velocity=s.velocity.copy() if estimating else None,
+                     disturbance=s.disturbance.copy() if estimating else None,
+                     primed=s.primed)
+
+    def step(self, position: Any, velocity: Any, yaw: float, reference: Any) -> Command:
+        """``<name>_step`` with the online QP in place of the explicit law."""
+        from empc_gen.sim.flight import flatness
+
+        status, u = self.logic.step(np.asarray(position, dtype=float),
+                                    np.asarray(velocity, dtype=float), float(yaw),
+                                    np.asarray(reference, dtype=float))
+        vehicle = self.spec.vehicle
+        if status != STATUS_OK:
+            return Command(status=status, accel=np.zeros(N_AXES), roll=0.0, pitch=0.0,
+                           thrust=vehicle.mass_kg * vehicle.gravity)
+        roll, pitch, thrust = flatness(u, float(yaw), vehicle.mass_kg, vehicle.gravity)
+        return Command(status=status, accel=u, roll=roll, pitch=pitch, thrust=thrust)
