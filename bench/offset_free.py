@@ -7,9 +7,10 @@ weights (Q = 1, R = 2) through the compiled C controller:
 * on the builtin plant with rotor drag 0.2 N/(m/s), a 4 m/s mean wind (-x) and 1 m/s RMS
   Dryden gusts (seed 1);
 * (example weights) the same, plus 2 cm / 5 cm/s measurement noise and a true mass of
-  0.8 and 1.2 times the nominal, over seeds 1-5, without and with one tick (20 ms) of
-  measurement latency, which the controller does not compensate (its error is about
-  the distance flown in the delay: docs/tracking.md);
+  0.8 and 1.2 times the nominal, over seeds 1-5; then with one tick (20 ms) of
+  measurement latency, flown by the example built with ``[codegen]
+  measurement_delay_ticks = 1`` (the step predicts the measurement forward) and, for
+  contrast, by the example without (its error is about the distance flown in the delay);
 * the builtin plant without drag, wind or noise.
 
 Prints a table of settle time, steady_rms_m and final error per flight, each against its
@@ -46,20 +47,33 @@ WINDY = {"drag_coefficient": 0.2, "wind_mps": [-4.0, 0.0], "gust_rms_mps": 1.0, 
 NOISY = {"position_noise_m": 0.02, "velocity_noise_mps": 0.05}
 
 
-def flights(quick: bool, seeds: bool) -> list[tuple[str, str, dict[str, Any], float]]:
+Flight = tuple[str, str, dict[str, Any], float]
+
+
+def flights(quick: bool, latency: int) -> list[Flight]:
     """Return (name, plant, scenario fields, steady_rms_m target) per flight."""
-    out: list[tuple[str, str, dict[str, Any], float]] = []
+    seeds = [(seed, mass) for seed in ((1, 2) if quick else (1, 2, 3, 4, 5))
+             for mass in (0.8, 1.2)]
+    noisy: list[Flight] = [
+        (f"+ noise, {latency} tick latency, mass x{mass:g}, seed {seed}", "builtin",
+         WINDY | NOISY | {"seed": seed, "mass_scale": mass, "latency_ticks": latency}, 0.030)
+        for seed, mass in seeds]
+    if latency:
+        return noisy
+    out: list[Flight] = []
     if not quick and importlib.util.find_spec("rotorpy") is not None:
         out.append(("rotorpy-drag", "rotorpy-drag", {}, 0.010))
     out.append(("builtin, drag + wind + gusts", "builtin", WINDY, 0.015))
-    for latency in (0, 1) if seeds else ():
-        for seed in (1, 2) if quick else (1, 2, 3, 4, 5):
-            for mass in (0.8, 1.2):
-                out.append((f"+ noise, {latency} tick latency, mass x{mass:g}, seed {seed}",
-                            "builtin", WINDY | NOISY | {"seed": seed, "mass_scale": mass,
-                                                        "latency_ticks": latency}, 0.030))
-    out.append(("builtin, calm", "builtin", {}, 0.005))
-    return out
+    return [*out, *noisy, ("builtin, calm", "builtin", {}, 0.005)]
+
+
+# (label, [mpc] and [codegen] changes to the example, measurement latency flown)
+CONTROLLERS: list[tuple[str, dict[str, Any], dict[str, Any], int]] = [
+    ("example (Q 4, R 1)", {}, {}, 0),
+    ("example, delay 1", {}, {"measurement_delay_ticks": 1}, 1),
+    ("example, no delay", {}, {}, 1),
+    ("paper (Q 1, R 2)", {"Q": [1.0, 1.0], "R": [2.0, 2.0]}, {}, 0),
+]
 
 
 def main() -> int:
@@ -69,31 +83,33 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
     base = tomllib.loads(EXAMPLE.read_text())
-    paper = copy.deepcopy(base)
-    paper["mpc"].update(Q=[1.0, 1.0], R=[2.0, 2.0])
     rows = []
     with tempfile.TemporaryDirectory(prefix="empc_offset_free_") as tmp:
-        for weights, data in (("example (Q 4, R 1)", base), ("paper (Q 1, R 2)", paper)):
+        for index, (weights, mpc, codegen, latency) in enumerate(CONTROLLERS):
+            data = copy.deepcopy(base)
+            data["mpc"].update(mpc)
+            data["codegen"].update(codegen)
             spec = parse_spec(data, source=str(EXAMPLE))
             solution = solve(formulate(spec))
             tree = build_tree(solution, spec)
             directory = write_directory(render_files(tree, spec, solution),
-                                        Path(tmp) / weights.split()[0])
+                                        Path(tmp) / f"c{index}")
             controller = load(directory)
-            for name, plant, fields, target in flights(args.quick,
-                                                       seeds=weights.startswith("example")):
+            for name, plant, fields, target in flights(args.quick, latency):
+                if weights.startswith("paper") and "noise" in name:
+                    continue
                 flown = copy.deepcopy(data)
                 flown["scenario"].update(fields)
                 scenario = parse_scenario(flown, str(EXAMPLE))
                 figures = metrics(fly(spec, scenario, controller, tree, plant=plant), spec,
                                   scenario, plant)
                 steady = figures["steady_rms_m"]
-                row = {"weights": weights, "flight": name, "plant": plant,
+                row = {"controller": weights, "flight": name, "plant": plant,
                        "settle_time_s": figures["settle_time_s"], "steady_rms_m": steady,
                        "final_error_m": figures["final_error_m"], "target_steady_m": target,
                        "met": steady is not None and steady <= target}
                 rows.append(row)
-                print(f"{weights:19s} {name:42s} settle {row['settle_time_s']!s:>6} s  "
+                print(f"{weights:19s} {name:44s} settle {row['settle_time_s']!s:>6} s  "
                       f"steady {1e3 * steady if steady is not None else float('nan'):6.1f} mm "
                       f"(<= {1e3 * target:4.0f})  final {1e3 * row['final_error_m']:6.1f} mm"
                       f"  {'ok' if row['met'] else 'MISSED'}", flush=True)
@@ -103,10 +119,9 @@ def main() -> int:
     results = json.loads(results_path.read_text()) if results_path.is_file() else {}
     results["offset_free"] = rows
     results_path.write_text(json.dumps(results, indent=1) + "\n")
-    for weights in ("example", "paper"):
-        mine = [r for r in rows if r["weights"].startswith(weights)]
-        print(f"{weights} weights: {sum(r['met'] for r in mine)} of {len(mine)} flights "
-              f"within target")
+    for label, *_ in CONTROLLERS:
+        mine = [r for r in rows if r["controller"] == label]
+        print(f"{label}: {sum(r['met'] for r in mine)} of {len(mine)} flights within target")
     return 0
 
 

@@ -56,6 +56,7 @@ class State:
     velocity: FloatArray | None
     disturbance: FloatArray | None
     primed: bool
+    earlier: FloatArray  # the commands sent before the last, oldest first: (delay, 2)
 
 
 class Controller:
@@ -77,6 +78,7 @@ class Controller:
         self.n_theta, self.n_z = int(report["n_theta"]), int(report["n_z"])
         self.n_ref = int(report["n_ref"])
         self.has_disturbance = report["disturbance"] is not None
+        self.delay = int(report.get("measurement_delay_ticks", 0))
         self.real = str(report["real"])
         self.dtype = {"float32": np.float32, "float64": np.float64}.get(self.real, np.int32)
         self.api_q: dict[str, int] = dict(report.get("api_q", {}))
@@ -96,7 +98,9 @@ class Controller:
                      disturbance=self.from_c(s.disturbance, "disturbance")
                      if self.has_disturbance
                      else None,
-                     primed=bool(s.primed))
+                     primed=bool(s.primed),
+                     earlier=np.array([self.from_c(row, "accel") for row in s.earlier])
+                     if self.delay else np.zeros((0, 2)))
 
     def to_c(self, values: Any, quantity: str) -> NDArray[Any]:
         """Return values as the C type holds them (fixed point: round(x 2^q), saturated)."""
@@ -180,7 +184,8 @@ def load(directory: str | Path, *, extra_cflags: list[str] | None = None) -> Con
         report = json.loads((directory / "report.json").read_text())
         name = report["name"]
         declarations = cdef(name, report["real"], int(report["n_theta"]), int(report["n_z"]),
-                            int(report["n_ref"]), report["disturbance"] is not None)
+                            int(report["n_ref"]), report["disturbance"] is not None,
+                            int(report.get("measurement_delay_ticks", 0)))
     except (OSError, ValueError, KeyError) as exc:
         raise BuildError(f"{directory}: not a build directory ({exc})") from None
     sources = [directory / f"{name}.c", directory / f"{name}_data.c"]

@@ -199,6 +199,8 @@ def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
                          "ERR_UNAVAILABLE": -3,
                          **({"ERR_ARGUMENT": -4} if real != "fixed" else {})},
         "n_ref": 2 * (spec.mpc.reference_degree + 1), "horizon_s": spec.mpc.horizon_s,
+        "measurement_delay_ticks": spec.codegen.measurement_delay_ticks,
+        "rate_hz": spec.codegen.rate_hz,
         "disturbance": None if (observer := estimator.gains(spec)) is None else {
             "bound_mps2": list(observer.bound), "step_s": observer.dt,
             "pole": observer.pole, "velocity_gain": observer.velocity_gain,
@@ -243,8 +245,10 @@ def render_files(tree: SearchTree, spec: Spec,
         "theta_box": c_real(box, real) if box is not None else None,
         "mass": c_real(spec.vehicle.mass_kg, real), "gravity": c_real(spec.vehicle.gravity, real),
         "velocity_gain": c_real(spec.mpc.horizon_s / spec.mpc.degree, real),
-        **({"dt_c": c_real(observer.dt, real), "l1_c": c_real(observer.velocity_gain, real),
+        **({"l1_c": c_real(observer.velocity_gain, real),
             "l2_c": c_real(observer.disturbance_gain, real)} if observer else {}),
+        "dt_c": c_real(estimator.dyadic(1.0 / spec.codegen.rate_hz), real),
+        "half_dt_c": c_real(0.5 * estimator.dyadic(1.0 / spec.codegen.rate_hz), real),
         "theta_lb": reals(tree.theta_lb), "theta_ub": reals(tree.theta_ub),
         "domain": matrix(np.hstack([tree.D, tree.d[:, None]])) if len(tree.d) else [],
         "planes": matrix(lay.planes),
@@ -277,6 +281,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
     observer = estimator.gains(spec)
     return {
         "disturbance": observer is not None, "rate_hz": f"{spec.codegen.rate_hz:g}",
+        "delay": spec.codegen.measurement_delay_ticks,
         "bandwidth_hz": (f"{spec.disturbance.bandwidth_hz:g}"
                          if spec.disturbance is not None else ""),
         "pole": f"{observer.pole:.6g}" if observer else "", "dt": f"{observer.dt:g}"
@@ -348,10 +353,11 @@ def _files(tree: SearchTree, spec: Spec, info: dict[str, Any], controller: str,
     }
 
 
-def cdef(name: str, real: str, n_theta: int, n_z: int, n_ref: int, disturbance: bool) -> str:
+def cdef(name: str, real: str, n_theta: int, n_z: int, n_ref: int, disturbance: bool,
+         delay: int = 0) -> str:
     """Return the cffi declarations of a build's API (rendered from cdef.h.j2)."""
     return render("cdef.h.j2", name=name, c_type=C_TYPES[real], n_theta=n_theta, n_z=n_z,
-                  n_ref=n_ref, disturbance=disturbance, real=real)
+                  n_ref=n_ref, disturbance=disturbance, real=real, delay=delay)
 
 
 def require_fresh_directory(directory: str | Path, *, force: bool = False) -> Path:

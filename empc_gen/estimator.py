@@ -17,6 +17,12 @@ after each correction, so it never leaves the domain the law was solved on; the 
 already uses the command actually sent (clamped by the law, the hover command after a
 failure), so saturation does not wind it up.
 
+Measurement delay (``[codegen] measurement_delay_ticks`` = k): the measurement is k
+ticks old. The estimator runs on the measurement's own timeline (its model's command is
+the one held over the tick before the measurement, k + 1 ticks ago), and theta is formed
+at the measurement predicted forward over the k commands sent since (`predict`, with the
+estimate d^), so the law acts on where the vehicle is now.
+
 State machine of ``<name>_step``: the first call after ``<name>_init`` (and the first
 after a failed call) only records (v^ = the measured velocity, d^ kept); a call that
 fails (NaN/Inf, theta outside the domain) leaves v^ and d^ as they were, returns the
@@ -90,12 +96,51 @@ def gains(spec: Spec) -> ObserverGains | None:
 
 @dataclass
 class StepState:
-    """``<name>_state_t``: the command sent last, the estimator's v^ and d^, primed."""
+    """``<name>_state_t``: the commands sent, the estimator's v^ and d^, primed.
+
+    ``command`` is the command sent last; ``earlier`` (one row per tick of measurement
+    delay, oldest first) the ones sent before it.
+    """
 
     command: FloatArray = field(default_factory=lambda: np.zeros(N_AXES))
     velocity: FloatArray = field(default_factory=lambda: np.zeros(N_AXES))
     disturbance: FloatArray = field(default_factory=lambda: np.zeros(N_AXES))
     primed: bool = False
+    earlier: FloatArray = field(default_factory=lambda: np.zeros((0, N_AXES)))
+
+    def record(self, command: FloatArray) -> None:
+        """Shift the command history by one tick: ``command`` is now the last sent."""
+        if len(self.earlier):
+            self.earlier = np.vstack([self.earlier[1:], self.command])
+        self.command = np.asarray(command, dtype=float)
+
+    def since_measurement(self) -> FloatArray:
+        """Return the commands sent since the measurement was taken, oldest first.
+
+        With a delay of k ticks: the last k commands (none without delay).
+        """
+        return np.vstack([self.earlier[1:], self.command]) if len(self.earlier) else (
+            np.zeros((0, N_AXES)))
+
+    def before_measurement(self) -> FloatArray:
+        """Return the command held over the tick before the measurement (the model's u)."""
+        return np.array(self.earlier[0]) if len(self.earlier) else np.array(self.command)
+
+
+def predict(position: FloatArray, velocity: FloatArray, commands: FloatArray,
+            disturbance: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
+    """Predict a delayed measurement forward over the commands sent since it was taken.
+
+    Each command is held for one step dt with the acceleration ``u + d``:
+    ``p += dt (v + dt a / 2)``, ``v += dt a``, in the order of the C.
+    """
+    p = np.array(position, dtype=float)
+    v = np.array(velocity, dtype=float)
+    for u in commands:
+        a = u + disturbance
+        p = p + dt * (v + 0.5 * dt * a)
+        v = v + dt * a
+    return p, v
 
 
 def update(state: StepState, velocity: FloatArray, g: ObserverGains) -> tuple[
@@ -104,7 +149,7 @@ def update(state: StepState, velocity: FloatArray, g: ObserverGains) -> tuple[
     velocity = np.asarray(velocity, dtype=float)
     if not state.primed:
         return velocity.copy(), state.disturbance.copy()
-    predicted = state.velocity + g.dt * (state.command + state.disturbance)
+    predicted = state.velocity + g.dt * (state.before_measurement() + state.disturbance)
     innovation = velocity - predicted
     bound = np.array(g.bound)
     d = np.clip(state.disturbance + g.disturbance_gain * innovation, -bound, bound)
@@ -126,27 +171,34 @@ class StepLogic:
         self.spec = spec
         self.first_move = first_move
         self.gains = gains(spec)
-        self.state = StepState()
+        self.delay = spec.codegen.measurement_delay_ticks
+        self.dt = dyadic(1.0 / spec.codegen.rate_hz)
+        self.state = self._fresh()
         self.theta: FloatArray | None = None  # the last theta formed
+
+    def _fresh(self) -> StepState:
+        return StepState(earlier=np.zeros((self.delay, N_AXES)))
 
     def init(self) -> None:
         """``<name>_init``: forget everything."""
-        self.state = StepState()
+        self.state = self._fresh()
 
     def step(self, position: FloatArray, velocity: FloatArray, yaw: float,
              reference: FloatArray) -> tuple[int, FloatArray]:
         """Return (status, u) and update the state as ``<name>_step`` does."""
         v_est, d_est = (update(self.state, velocity, self.gains) if self.gains is not None
                         else (None, None))
-        theta = theta_from(np.r_[position, velocity], reference, self.spec, d_est)
+        now = np.r_[predict(position, velocity, self.state.since_measurement(),
+                            d_est if d_est is not None else np.zeros(N_AXES), self.dt)]
+        theta = theta_from(now, reference, self.spec, d_est)
         self.theta = theta
         status, u = (self.first_move(theta) if np.isfinite(yaw)
                      else (STATUS_NONFINITE, np.zeros(N_AXES)))
         if status != STATUS_OK:
-            self.state.command = np.zeros(N_AXES)
+            self.state.record(np.zeros(N_AXES))
             self.state.primed = False
             return status, np.zeros(N_AXES)
-        self.state.command = np.asarray(u, dtype=float)
+        self.state.record(u)
         if v_est is not None and d_est is not None:
             self.state.velocity, self.state.disturbance = v_est, d_est
         self.state.primed = True

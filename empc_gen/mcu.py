@@ -44,6 +44,7 @@ from empc_gen.bezier import FloatArray
 from empc_gen.build import CFLAGS as HOST_CFLAGS
 from empc_gen.build import to_fixed
 from empc_gen.errors import BuildError, EmpcError
+from empc_gen.estimator import dyadic
 from empc_gen.polytope import LP, OPTIMAL
 from empc_gen.templating import render
 from empc_gen.tree import SearchTree, Table
@@ -332,7 +333,8 @@ def link_elf(directory: str | Path, target: str | Target,
     driver.write_text(render("mcu_driver.c.j2", name=name, NAME=name.upper(),
                              version=__version__,
                              disturbance=report.get("disturbance") is not None,
-                             window=report["real"] != "fixed", max_segments=MAX_SEGMENTS))
+                             window=report["real"] != "fixed", max_segments=MAX_SEGMENTS,
+                             delay=int(report.get("measurement_delay_ticks", 0))))
     _run([tgt.cc, *tgt.cflags, "-I", str(directory), "-c", str(driver), "-o",
           str(out / "mcu_driver.o")], f"compiling the emulation driver for {tgt.name}")
     script = out / "mcu_emu.ld"
@@ -576,19 +578,23 @@ class StepInput:
 
     @classmethod
     def from_theta(cls, theta: Any, velocity_gain: float, yaw: float = 0.0, *,
-                   n_disturbance: int = 0) -> StepInput:
+                   n_disturbance: int = 0, lead_s: float = 0.0) -> StepInput:
         """Return the state, reference (and estimate) that give theta (inverting eq. 30).
 
         ``velocity_gain`` is T / n (spec: ``horizon_s / degree``); theta is
         ``[reference (x row, y row), x0, x0 + gain vx, y0, y0 + gain vy(, dx, dy)]``, the
-        last ``n_disturbance`` (0 or 2) entries the estimate.
+        last ``n_disturbance`` (0 or 2) entries the estimate. ``lead_s`` (a measurement
+        delay's ticks times the step): the position is moved back by ``lead_s v``, which
+        the step's forward prediction at zero acceleration (the primed state) moves
+        forward again, to rounding.
         """
         theta = np.asarray(theta, dtype=float).reshape(-1)
         n_ref = len(theta) - 4 - n_disturbance
         known = theta[n_ref:n_ref + 4]
-        position = (float(known[0]), float(known[2]))
         velocity = (float((known[1] - known[0]) / velocity_gain),
                     float((known[3] - known[2]) / velocity_gain))
+        position = (float(known[0] - lead_s * velocity[0]),
+                    float(known[2] - lead_s * velocity[1]))
         disturbance = ((float(theta[-2]), float(theta[-1])) if n_disturbance else None)
         return cls(position, velocity, float(yaw), tuple(float(v) for v in theta[:n_ref]),
                    disturbance)
@@ -650,6 +656,8 @@ class Emulator:
         self.n_theta, self.n_z = int(self.report["n_theta"]), int(self.report["n_z"])
         self.n_ref = int(self.report["n_ref"])
         self.n_disturbance = self.n_theta - 4 - self.n_ref  # 2 with [disturbance], else 0
+        delay = int(self.report.get("measurement_delay_ticks", 0))
+        self.lead_s = delay * dyadic(1.0 / float(self.report.get("rate_hz", 1.0)))
         self._width = 8 if self.real == "float64" else 4
 
     def _q(self, key: str) -> int:
@@ -943,7 +951,8 @@ def _figures(directory: Path, target: Target, thetas: FloatArray, yaws: FloatArr
         if gain is not None:
             counts["step"][label] = summary(
                 [emulator.run(StepInput.from_theta(th, gain, yaw,
-                                                   n_disturbance=emulator.n_disturbance))
+                                                   n_disturbance=emulator.n_disturbance,
+                                                   lead_s=emulator.lead_s))
                  for th, yaw in steps])
     out["instructions"] = counts
     return out
@@ -995,7 +1004,8 @@ def target_report(directory: str | Path, target: str | Target, velocity_gain: fl
         solve = ([emulator.solve(th).instructions for th in deepest]
                  if report["outputs"] == "full" else [])
         step = [emulator.run(StepInput.from_theta(
-                    th, velocity_gain, yaw, n_disturbance=emulator.n_disturbance)).instructions
+                    th, velocity_gain, yaw, n_disturbance=emulator.n_disturbance,
+                    lead_s=emulator.lead_s)).instructions
                 for th in deepest for yaw in yaws]
         out["instructions"] = {"solve_worst": max(solve, default=None),
                                "step_worst": max(step),

@@ -158,6 +158,10 @@ class Codegen:
     max_instructions : int or None
         Budget: ``empc-gen build --target`` (a Cortex-M target) fails when the worst case
         of ``<name>_step`` over the tree's longest walks takes more instructions.
+    measurement_delay_ticks : int
+        How many ticks old the measurement ``<name>_step`` receives is (0..10; floating
+        point builds): the step predicts it forward over that delay with the commands it
+        sent since (and the disturbance estimate), and forms theta at the prediction.
     """
 
     real: RealType
@@ -165,9 +169,11 @@ class Codegen:
     outputs: str = "full"
     max_flash_bytes: int | None = None
     max_instructions: int | None = None
+    measurement_delay_ticks: int = 0
 
 
 DEFAULT_MAX_REGIONS = 20_000
+MAX_DELAY_TICKS = 10
 
 
 @dataclass(frozen=True)
@@ -393,10 +399,17 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
     budgets = {key: ct.integer(key, minimum=1, maximum=2**31 - 1, why="a budget",
                                 why_max="an int32")
                for key in ("max_flash_bytes", "max_instructions") if key in ct.data}
+    delay = (ct.integer("measurement_delay_ticks", minimum=0, why="a number of ticks",
+                        maximum=MAX_DELAY_TICKS, why_max="the step keeps one command per tick "
+                        "of delay in its state")
+             if "measurement_delay_ticks" in ct.data else 0)
+    if delay and real == "fixed":
+        raise ct.fail("measurement_delay_ticks", f"the delay compensation is generated for "
+                      f"float32 and float64 builds only, got {delay!r} with real = \"fixed\"")
     codegen = Codegen(real=real,  # type: ignore[arg-type]
                       rate_hz=ct.number("rate_hz", positive=True, maximum=10_000.0,
                                         why="an outer loop, not a motor loop"),
-                      outputs=outputs, **budgets)
+                      outputs=outputs, measurement_delay_ticks=delay, **budgets)
     ct.finish()
 
     disturbance = None

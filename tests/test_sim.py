@@ -21,7 +21,7 @@ from empc_gen.sim.scenario import Scenario, load_scenario, parse_scenario
 from empc_gen.sim.sensors import Latency, MeasurementNoise
 from empc_gen.sim.wind import Wind, WindConfig, dryden_length_m
 from empc_gen.solve import solve
-from empc_gen.spec import load_spec
+from empc_gen.spec import load_spec, parse_spec
 from empc_gen.tree import build_tree
 
 
@@ -555,3 +555,41 @@ def test_offset_free_fixed_point_flight_with_its_estimator(tmp_path: Path) -> No
     assert figures["final_error_m"] < 0.005 and figures["status_counts"] == {
         "0": figures["ticks"]}
     assert log.array("d_twin_diff").max() < 1e-2    # the float64 twin, on the same inputs
+
+
+def test_a_declared_measurement_delay_is_compensated(tmp_path: Path) -> None:
+    """One tick of latency: ~v dt of error uncompensated, mm with the spec declaring it.
+
+    The C's theta (its forward prediction from its own command history) is checked
+    against the law every tick by `fly`, and its estimate against the Python twin's.
+    """
+    late = CALM_WIND | {"latency_ticks": 1}
+    (tmp_path / "plain").mkdir()
+    spec, scenario, _, tree, controller = _offset_free(tmp_path / "plain", "float32", late)
+    blind = metrics(fly(spec, scenario, controller, tree), spec, scenario)
+    import tomllib
+
+    data = tomllib.loads(OFFSET_FREE_TOML.read_text())
+    data["codegen"]["measurement_delay_ticks"] = 1
+    data["scenario"].update(late)
+    path = tmp_path / "delay.toml"
+    path.write_text(dump_toml(data))
+    spec, scenario = load_spec(path), load_scenario(path)
+    solution = solve(formulate(spec))
+    tree = build_tree(solution, spec)
+    controller = load(write_directory(render_files(tree, spec, solution), tmp_path / "c"))
+    assert controller.state().earlier.shape == (1, 2)
+    log = fly(spec, scenario, controller, tree)
+    seen = metrics(log, spec, scenario)
+    assert blind["steady_rms_m"] > 0.05                   # about 4.8 m/s x 20 ms
+    assert seen["steady_rms_m"] < 0.01 and seen["max_estimate_twin_diff_mps2"] < 0.01
+
+
+def test_measurement_delay_field_is_validated() -> None:
+    data = copy.deepcopy(paper_dict())
+    data["codegen"]["measurement_delay_ticks"] = 11
+    with pytest.raises(SpecError, match="measurement_delay_ticks: must be <= 10"):
+        parse_spec(data, "x.toml")
+    data["codegen"].update(measurement_delay_ticks=1, real="fixed")
+    with pytest.raises(SpecError, match=r"measurement_delay_ticks: .*float32 and float64"):
+        parse_spec(data, "x.toml")

@@ -20,7 +20,7 @@ from empc_gen import bezier
 from empc_gen.bezier import FloatArray
 from empc_gen.build import Controller
 from empc_gen.errors import EmpcError
-from empc_gen.estimator import StepLogic
+from empc_gen.estimator import StepLogic, predict
 from empc_gen.formulate import theta_from
 from empc_gen.reference import Trajectory, horizon_points
 from empc_gen.sim.implicit import OnlineController
@@ -248,6 +248,7 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineControlle
                 reference = reference + np.array([[fault.size_m], [0.0]])
             elif fault.kind == "out_of_domain":
                 measured = measured + np.array([fault.size_m, 0.0, 0.0, 0.0])
+        before = controller.state()
         command = controller.step(measured[:2], measured[2:], yaw, reference.reshape(-1))
         twin.step(measured[:2], measured[2:], yaw, reference.reshape(-1))
         state = controller.state()
@@ -259,8 +260,12 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineControlle
         if fixed and isinstance(controller, Controller):  # the inputs it got: round(x 2^q)
             theta = theta_from(_quantised(controller, measured), _quantised(
                 controller, reference), spec, estimate)
-        else:
-            theta = theta_from(measured, reference, spec, estimate)
+        else:  # with a measurement delay, at the C's prediction from its own history
+            since = (np.vstack([before.earlier[1:], before.command]) if len(before.earlier)
+                     else np.zeros((0, 2)))
+            now = predict(measured[:2], measured[2:], since,
+                          estimate if estimate is not None else np.zeros(2), twin.dt)
+            theta = theta_from(np.r_[now], reference, spec, estimate)
         status, accel_py = tree.first_move(theta)
         if status == 0:
             tol = agreement_tol if agreement_tol is not None else (

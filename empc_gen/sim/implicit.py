@@ -60,7 +60,7 @@ class OnlineController:
         return State(command=s.command.copy(),
                      velocity=s.velocity.copy() if estimating else None,
                      disturbance=s.disturbance.copy() if estimating else None,
-                     primed=s.primed)
+                     primed=s.primed, earlier=s.earlier.copy())
 
     def step(self, position: Any, velocity: Any, yaw: float, reference: Any) -> Command:
         """``<name>_step`` with the online QP in place of the explicit law."""
