@@ -593,3 +593,62 @@ def test_measurement_delay_field_is_validated() -> None:
     data["codegen"].update(measurement_delay_ticks=1, real="fixed")
     with pytest.raises(SpecError, match=r"measurement_delay_ticks: .*float32 and float64"):
         parse_spec(data, "x.toml")
+
+
+def test_a_reference_the_bounds_cannot_follow_is_named() -> None:
+    """A newcomer's curve: 6 m/s, a quarter turn of radius 7 m (v^2 / r = 5.1 m/s^2)."""
+    from empc_gen.sim.flight import reference_excess
+
+    v, r, k = 6.0, 7.0, 0.5523  # cubic Bezier of a quarter circle: handles k r
+    turn_s = (np.pi / 2 * r) / v
+    data = copy.deepcopy(paper_dict())
+    data["scenario"]["segments"] = [
+        {"points": [[0.0, 0.0], [30.0, 0.0]], "duration_s": 5.0},
+        {"points": [[30.0, 0.0], [30.0 + k * r, 0.0], [30.0 + r, r - k * r], [30.0 + r, r]],
+         "duration_s": turn_s},
+        {"points": [[30.0 + r, r], [30.0 + r, r + 30.0]], "duration_s": 5.0}]
+    data["scenario"]["duration_s"] = 15.0
+    scenario = parse_scenario(data)
+    spec = load_spec(PAPER_TOML)
+    peak, excesses = reference_excess(spec, scenario)
+    assert 0.8 * v * v / r < peak < 1.6 * v * v / r     # the circle's v^2 / r, roughly
+    assert excesses and all(5.0 <= e.t_s <= 5.0 + turn_s for e in excesses)
+    assert {e.axis for e in excesses} <= {"x", "y"}
+    assert all(abs(e.accel_mps2) > 3.0 and abs(e.limit_mps2) == 3.0 for e in excesses)
+    offset_free = load_spec(OFFSET_FREE_TOML)        # the box shrunk by the 2.5 bound
+    _, shrunk = reference_excess(offset_free, scenario)
+    assert all(abs(e.limit_mps2) == 0.5 for e in shrunk) and len(shrunk) >= len(excesses)
+    calm_peak, calm = reference_excess(spec, parse_scenario(paper_dict()))
+    assert calm == [] and calm_peak < 0.5
+
+
+def test_offset_free_step_failure_keeps_the_estimate(tmp_path: Path) -> None:
+    """NaN or out-of-domain input: its status, the hover command recorded, d^ unchanged,
+    and the next step only records; the estimate stays within its bound throughout."""
+    spec, scenario, _, tree, controller = _offset_free(tmp_path, "float32", CALM_WIND)
+    from empc_gen.reference import horizon_points
+
+    reference = horizon_points(scenario.trajectory, 3.0, spec.mpc.horizon_s, 3).reshape(-1)
+    controller.init()
+    for k in range(30):   # a steady mismatch: the estimate moves off zero
+        controller.step([1.0, -12.0], [0.5 + 0.1 * k, 0.0], 0.0, reference)
+    held = controller.state()
+    assert held.primed and np.abs(held.disturbance).max() > 0.1
+    assert np.all(np.abs(held.disturbance) <= 2.5)
+    for position, velocity, yaw, code in (([np.nan, 0.0], [0.0, 0.0], 0.0, -1),
+                                          ([1.0, -12.0], [0.0, np.inf], 0.0, -1),
+                                          ([1.0, -12.0], [0.0, 0.0], np.nan, -1),
+                                          ([5000.0, 0.0], [0.0, 0.0], 0.0, -2)):
+        command = controller.step(position, velocity, yaw, reference)
+        after = controller.state()
+        assert command.status == code
+        assert np.all(command.accel == 0) and command.roll == 0 and command.pitch == 0
+        assert np.array_equal(after.disturbance, held.disturbance)
+        assert np.all(after.command == 0) and not after.primed
+    command = controller.step([1.0, -12.0], [0.5, 0.0], 0.0, reference)   # only records
+    assert command.status == 0
+    assert np.array_equal(controller.state().disturbance, held.disturbance)
+    for _ in range(200):  # a wild measurement sequence: d^ never leaves its bound
+        controller.step([1.0, -12.0], list(np.random.default_rng(_).uniform(-40, 40, 2)),
+                        0.0, reference)
+        assert np.all(np.abs(controller.state().disturbance) <= 2.5)
