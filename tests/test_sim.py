@@ -625,7 +625,7 @@ def test_a_reference_the_bounds_cannot_follow_is_named() -> None:
 def test_offset_free_step_failure_keeps_the_estimate(tmp_path: Path) -> None:
     """NaN or out-of-domain input: its status, the hover command recorded, d^ unchanged,
     and the next step only records; the estimate stays within its bound throughout."""
-    spec, scenario, _, tree, controller = _offset_free(tmp_path, "float32", CALM_WIND)
+    spec, scenario, _, _, controller = _offset_free(tmp_path, "float32", CALM_WIND)
     from empc_gen.reference import horizon_points
 
     reference = horizon_points(scenario.trajectory, 3.0, spec.mpc.horizon_s, 3).reshape(-1)
