@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench fuzz clean
+.PHONY: demo test test-fast lint bench fuzz clean deps
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -24,8 +24,14 @@ demo: $(STAMP)
 	$(BIN)/empc-gen sim examples/paper_offset_free.toml -o build/demo/flight_offset_free
 	@echo "C controller: build/demo/controller/  flight report: build/demo/flight/metrics.json  plots: build/demo/flight/*.png  (fixed point: build/demo/flight_fixed/, offset-free: build/demo/flight_offset_free/)"
 
-test: $(STAMP)
+deps:
+	bash tools/deps.sh
+
+test: $(STAMP) deps
 	$(BIN)/python -m pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check empc_gen tests bench
@@ -40,6 +46,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/offset_free.py
 	$(BIN)/python bench/online_host.py
 	$(BIN)/python bench/cortex_m.py
+	$(BIN)/python bench/report.py
 
 fuzz: $(STAMP)
 	bash bench/fuzz.sh

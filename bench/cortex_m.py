@@ -37,9 +37,7 @@ from __future__ import annotations
 
 import argparse
 import bisect
-import contextlib
 import importlib.metadata
-import io
 import json
 import math
 import os
@@ -58,8 +56,10 @@ import jinja2
 import numpy as np
 import online_host  # bench/online_host.py: fetch_daqp, realistic_set, flight_set, first_move
 
-from empc_gen import cli
+from empc_gen import generate
 from empc_gen.bezier import FloatArray
+from empc_gen.errors import EmpcError
+from empc_gen.explicit import Solution, solve
 from empc_gen.formulate import MPQP, formulate
 from empc_gen.mcu import (
     LINK_FLAGS,
@@ -82,7 +82,6 @@ from empc_gen.mcu import (
     thumb_size,
     undefined_symbols,
 )
-from empc_gen.solve import Solution, solve
 from empc_gen.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,12 +191,10 @@ def build_controllers() -> dict[str, tuple[Path, Path]]:
     for key, (spec, outputs) in BUILDS.items():
         used = spec_with_outputs(spec, outputs)
         directory = WORK / key
-        buf = io.StringIO()
-        with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
-            code = cli.main(["build", str(used), "-o", str(directory), "--force"])
-        if code != 0:
-            raise SystemExit(f"cortex_m: empc-gen build {used} failed:\n{buf.getvalue()}")
-        report = read_report(directory)
+        try:
+            report = generate(used, directory, force=True).report
+        except EmpcError as exc:
+            raise SystemExit(f"cortex_m: building {used} failed: {exc}") from None
         if report["outputs"] != outputs:
             raise SystemExit(f"cortex_m: {directory} has outputs {report['outputs']!r}")
         built[key] = (used, directory)

@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from empc_gen.explicit import solve
 from empc_gen.formulate import MPQP, formulate
-from empc_gen.solve import solve
 from empc_gen.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[1]

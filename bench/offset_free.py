@@ -33,10 +33,10 @@ from typing import Any
 
 from empc_gen.build import load
 from empc_gen.emit import render_files, write_directory
+from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
 from empc_gen.sim.flight import fly, metrics
 from empc_gen.sim.scenario import parse_scenario
-from empc_gen.solve import solve
 from empc_gen.spec import parse_spec
 from empc_gen.tree import build_tree
 

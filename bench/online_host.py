@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.metadata
-import io
 import json
 import math
 import os
@@ -44,12 +43,13 @@ import jinja2
 import numpy as np
 from numpy.typing import NDArray
 
-from empc_gen import cli
+from empc_gen import generate
 from empc_gen.bezier import FloatArray
 from empc_gen.build import CFLAGS as EMPC_CFLAGS
+from empc_gen.errors import EmpcError
+from empc_gen.explicit import Solution, solve
 from empc_gen.formulate import MPQP, acceleration_rows, control_points, formulate, theta_from
 from empc_gen.reference import Trajectory, horizon_points
-from empc_gen.solve import Solution, solve
 from empc_gen.spec import Spec, load_spec
 from empc_gen.verify import realistic_thetas
 
@@ -205,11 +205,10 @@ def render_sequential(solution: Solution, c_type: str, function: str, path: Path
 def build(solution: Solution) -> dict[str, Path]:
     """Build the controller, DAQP and the sequential search; return the driver binaries."""
     controller = WORK / "controller"
-    log = io.StringIO()
-    with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-        code = cli.main(["build", str(SPEC), "-o", str(controller), "--force"])
-    if code != 0:
-        raise SystemExit(f"online_host: empc-gen build failed:\n{log.getvalue()}")
+    try:
+        generate(SPEC, controller, force=True)
+    except EmpcError as exc:
+        raise SystemExit(f"online_host: building {SPEC} failed: {exc}") from None
     csrc, _ = fetch_daqp()
     obj = WORK / "obj"
     obj.mkdir(parents=True, exist_ok=True)

@@ -179,7 +179,7 @@ def load(directory: str | Path, *, extra_cflags: list[str] | None = None) -> Con
     -------
     Controller
     """
-    directory = Path(directory)
+    directory = Path(directory).resolve()  # the compile runs elsewhere: -I must be absolute
     try:
         report = json.loads((directory / "report.json").read_text())
         name = report["name"]

@@ -7,7 +7,6 @@ An `EmpcError` is one line on stderr and exit code 2 (bad input, a refused spec)
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 from collections.abc import Sequence
@@ -22,8 +21,8 @@ from empc_gen.emit import (
     write_directory,
 )
 from empc_gen.errors import EmpcError, SolverInternalError
+from empc_gen.explicit import Solution, solve
 from empc_gen.formulate import MPQP, formulate
-from empc_gen.solve import Solution, solve
 from empc_gen.spec import Spec, load_spec
 from empc_gen.templating import render
 from empc_gen.tree import build_tree
@@ -97,31 +96,14 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
-    from empc_gen import mcu
+    from empc_gen.pipeline import generate
 
-    target = require_fresh_directory(args.output, force=args.force)
-    spec, solution = _solve(args)
-    print(solution.summary())
-    tree = build_tree(solution, spec)
-    files = render_files(tree, spec, solution)
-    info = json.loads(files["report.json"])
-    staging = write_directory(files, staging_directory(target) / "out")
-    try:
-        _progress(f"compiling for {args.target}")
-        built = mcu.target_report(staging, args.target,
-                                  spec.mpc.horizon_s / spec.mpc.degree,
-                                  count=spec.codegen.max_instructions is not None
-                                  or args.target != "host")
-        mcu.check_budgets(built, spec.codegen.max_flash_bytes, spec.codegen.max_instructions,
-                          spec.source)
-        info["target"] = built
-        files["report.json"] = (json.dumps(info, indent=2, sort_keys=True) + "\n").encode()
-        (staging / "report.json").write_bytes(files["report.json"])
-    except BaseException:
-        shutil.rmtree(staging.parent, ignore_errors=True)
-        raise
-    install_directory(staging, target)
-    shutil.rmtree(staging.parent, ignore_errors=True)
+    built_report = generate(args.spec, args.output, target=args.target, force=args.force,
+                            separate=not args.no_separate, reduce=not args.no_reduce,
+                            progress=_progress)
+    print(built_report.solution.summary())
+    spec, info, built = built_report.spec, built_report.report, built_report.target
+    target, files = built_report.directory, built_report.files
     if "error_bound" in info:
         bound = info["error_bound"]
         print(f"fixed point: first-move error bound {bound['wide']['step_first_move_mps2']:.3g}"

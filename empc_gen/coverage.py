@@ -9,7 +9,7 @@ Two exact checks, both by LPs:
   area of some facet with the hole on the far side, and a region that holds that piece
   from the far side holds a half-ball across each of its relative-interior points.
   Work per facet: none where the exploration crossed it by an exact step (the region
-  across has the same face, see `empc_gen.solve`); a vertex test where the region has
+  across has the same face, see `empc_gen.explicit`); a vertex test where the region has
   vertices and one region across holds them all; else a set difference within the
   facet's hyperplane (d - 1 dimensions) of the face minus the faces across it.
 * `uncovered_points`: the set difference of the whole domain minus every region, in d

@@ -23,10 +23,10 @@ import numpy as np
 
 from empc_gen import __version__, bezier, estimator, fixed
 from empc_gen.errors import BuildError
-from empc_gen.solve import Solution
+from empc_gen.explicit import Solution
 from empc_gen.spec import Spec
 from empc_gen.templating import render
-from empc_gen.tree import SearchTree, dumps
+from empc_gen.tree import STATUS_CODES, SearchTree, dumps
 
 C_TYPES = {"float32": "float", "float64": "double", "fixed": "int32_t"}
 LIBM = {
@@ -195,9 +195,8 @@ def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
         "worst_case_multiply_adds": {"solve": solve_macs, "step": step_macs},
         "step_libm_calls": ([] if real == "fixed"   # gcc may fuse sin and cos to sincos
                             else ["sin", "cos", "sqrt", "asin", "atan"]),
-        "status_codes": {"OK": 0, "ERR_NONFINITE": -1, "ERR_DOMAIN": -2,
-                         "ERR_UNAVAILABLE": -3,
-                         **({"ERR_ARGUMENT": -4} if real != "fixed" else {})},
+        "status_codes": {k: v for k, v in STATUS_CODES.items()
+                         if real != "fixed" or k != "ERR_ARGUMENT"},
         "n_ref": 2 * (spec.mpc.reference_degree + 1), "horizon_s": spec.mpc.horizon_s,
         "measurement_delay_ticks": spec.codegen.measurement_delay_ticks,
         "rate_hz": spec.codegen.rate_hz,
@@ -304,6 +303,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "block_out": [[str(int(v)) for v in b.out_index] for b in tree.blocks],
         "block_map": [str(v) for v in lay.block_map],
         "move": tree.move.start, "ref_degree": spec.mpc.reference_degree,
+        "status": STATUS_CODES,
         "horizon_s": f"{spec.mpc.horizon_s:g}",
     }
 

@@ -40,9 +40,7 @@ import numpy as np
 from empc_gen.bezier import FloatArray
 from empc_gen.formulate import theta_from
 from empc_gen.spec import N_AXES, Spec
-
-STATUS_OK = 0
-STATUS_NONFINITE = -1
+from empc_gen.tree import STATUS_NONFINITE, STATUS_OK
 
 
 @dataclass(frozen=True)

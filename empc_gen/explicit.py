@@ -35,6 +35,7 @@ import warnings
 from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import cvxpy as cp
 import daqp
@@ -58,6 +59,13 @@ from empc_gen.region import DOMAIN, DUAL, PRIMAL, CriticalRegion, IntArray, Regi
 from empc_gen.structure import ReducedProblem, Structure, decompose
 
 Progress = Callable[[str], None]
+
+
+class Certify(StrEnum):
+    """How coverage is proved: the facet certificate (``auto``) or whole-domain LPs."""
+
+    AUTO = "auto"
+    LP = "lp"
 
 
 @dataclass(frozen=True)
@@ -365,11 +373,11 @@ class _Explorer:
     """Region exploration for one reduced problem."""
 
     def __init__(self, problem: ReducedProblem, tolerance: float,
-                 progress: Progress | None, certify: str = "auto",
+                 progress: Progress | None, certify: Certify | str = "auto",
                  max_regions: int | None = None) -> None:
         self.p = problem
         self.max_regions = max_regions
-        self.certify = certify
+        self.certify = Certify(certify)
         self.coverage = "certified: exact LP set difference"
         self.Hinv = np.linalg.inv(problem.H)
         self.HinvF = self.Hinv @ problem.F
@@ -789,7 +797,7 @@ class _Explorer:
 
 
 def solve_problem(problem: ReducedProblem, *, tolerance: float = 1e-8,
-                  progress: Progress | None = None, certify: str = "auto",
+                  progress: Progress | None = None, certify: Certify | str = "auto",
                   max_regions: int | None = None) -> ProblemSolution:
     """Return every full-dimensional critical region of one reduced problem."""
     start = time.monotonic()
@@ -813,7 +821,7 @@ def solve_problem(problem: ReducedProblem, *, tolerance: float = 1e-8,
 
 def solve(mpqp: MPQP, *, separate: bool = True, reduce: bool = True,
           tolerance: float = 1e-8, progress: Progress | None = None,
-          certify: str = "auto", max_regions: int | None = None) -> Solution:
+          certify: Certify | str = "auto", max_regions: int | None = None) -> Solution:
     """Solve an mpQP explicitly.
 
     Parameters

@@ -69,8 +69,8 @@ import numpy as np
 from empc_gen import estimator
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
+from empc_gen.explicit import Solution
 from empc_gen.polytope import INFEASIBLE, LP, OPTIMAL
-from empc_gen.solve import Solution
 from empc_gen.spec import N_AXES, Spec
 from empc_gen.tree import SearchTree, Table, table_regions
 

@@ -10,17 +10,46 @@ import math
 import re
 import tomllib
 from dataclasses import dataclass
+from enum import StrEnum
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from empc_gen.errors import SpecError
 
-RealType = Literal["float32", "float64", "fixed"]
-REAL_TYPES: tuple[str, ...] = ("float32", "float64", "fixed")
-AccelerationCost = Literal["absolute", "deviation"]
-ACCELERATION_COSTS: tuple[str, ...] = ("absolute", "deviation")
-Constraints = Literal["check_points", "hull"]
-CONSTRAINTS: tuple[str, ...] = ("check_points", "hull")
+
+class RealType(StrEnum):
+    """``[codegen] real``: the arithmetic of the generated C."""
+
+    FLOAT32 = "float32"
+    FLOAT64 = "float64"
+    FIXED = "fixed"
+
+
+class Outputs(StrEnum):
+    """``[codegen] outputs``: the whole Lambda2 law and the first move, or the first move."""
+
+    FULL = "full"
+    FIRST_MOVE = "first_move"
+
+
+class AccelerationCost(StrEnum):
+    """``[mpc] acceleration_cost``: what R weighs."""
+
+    ABSOLUTE = "absolute"      # x'' (the paper's)
+    DEVIATION = "deviation"    # x'' - x_ref''
+
+
+class Constraints(StrEnum):
+    """``[mpc] constraints``: where the acceleration bounds apply."""
+
+    CHECK_POINTS = "check_points"  # at s evenly spaced times (the paper's)
+    HULL = "hull"                  # on the control points of x'': all of [0, T]
+
+
+# The members compare equal to their strings (StrEnum), so "fixed" == RealType.FIXED.
+REAL_TYPES: tuple[str, ...] = tuple(RealType)
+ACCELERATION_COSTS: tuple[str, ...] = tuple(AccelerationCost)
+CONSTRAINTS: tuple[str, ...] = tuple(Constraints)
 _C_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _C_KEYWORDS = frozenset({
     "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
@@ -85,8 +114,8 @@ class MPCSpec:
     R: tuple[float, float]
     accel_min: tuple[float, float]
     accel_max: tuple[float, float]
-    acceleration_cost: AccelerationCost = "absolute"
-    constraints: Constraints = "check_points"
+    acceleration_cost: AccelerationCost = AccelerationCost.ABSOLUTE
+    constraints: Constraints = Constraints.CHECK_POINTS
 
     @property
     def check_times_s(self) -> tuple[float, ...]:
@@ -136,7 +165,7 @@ class Domain:
     relative_box: float | None = None
 
 
-OUTPUTS: tuple[str, ...] = ("full", "first_move")
+OUTPUTS: tuple[str, ...] = tuple(Outputs)
 
 
 @dataclass(frozen=True)
@@ -166,7 +195,7 @@ class Codegen:
 
     real: RealType
     rate_hz: float
-    outputs: str = "full"
+    outputs: Outputs = Outputs.FULL
     max_flash_bytes: int | None = None
     max_instructions: int | None = None
     measurement_delay_ticks: int = 0
@@ -377,8 +406,8 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
     mpc = MPCSpec(horizon_s=horizon_s, degree=degree, reference_degree=reference_degree,
                   check_points=check_points, P=weights["P"], Q=weights["Q"], R=weights["R"],
                   accel_min=accel_min, accel_max=accel_max,
-                  acceleration_cost=acceleration_cost,  # type: ignore[arg-type]
-                  constraints=constraints)  # type: ignore[arg-type]
+                  acceleration_cost=AccelerationCost(acceleration_cost),
+                  constraints=Constraints(constraints))
 
     dt = top.table("domain")
     relative_box = (dt.number("relative_box", positive=True)
@@ -406,10 +435,10 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
     if delay and real == "fixed":
         raise ct.fail("measurement_delay_ticks", f"the delay compensation is generated for "
                       f"float32 and float64 builds only, got {delay!r} with real = \"fixed\"")
-    codegen = Codegen(real=real,  # type: ignore[arg-type]
+    codegen = Codegen(real=RealType(real),
                       rate_hz=ct.number("rate_hz", positive=True, maximum=10_000.0,
                                         why="an outer loop, not a motor loop"),
-                      outputs=outputs, measurement_delay_ticks=delay, **budgets)
+                      outputs=Outputs(outputs), measurement_delay_ticks=delay, **budgets)
     ct.finish()
 
     disturbance = None

@@ -23,6 +23,7 @@ from __future__ import annotations
 import copy
 import csv
 import dataclasses
+import enum
 import io
 import itertools
 import json
@@ -51,8 +52,8 @@ from empc_gen.emit import (
     staging_directory,
 )
 from empc_gen.errors import BuildError, EmpcError
+from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
-from empc_gen.solve import solve
 from empc_gen.spec import N_AXES, Spec, load_spec, parse_spec
 from empc_gen.tree import build_tree
 from empc_gen.verify import compare, realistic_thetas, uniform_thetas
@@ -99,7 +100,8 @@ def _kind(hint: Any) -> str | None:
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(hint) if a is not type(None)]
         return _kind(args[0]) if len(args) == 1 else None
-    if typing.get_origin(hint) is typing.Literal or hint is str:
+    if (typing.get_origin(hint) is typing.Literal or hint is str
+            or (isinstance(hint, type) and issubclass(hint, enum.StrEnum))):
         return "string"
     if hint is float:
         return "number"

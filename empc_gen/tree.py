@@ -39,17 +39,22 @@ from scipy.spatial import ConvexHull, QhullError
 
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import TreeError
+from empc_gen.explicit import Solution
 from empc_gen.formulate import N_KNOWN, acceleration_rows
 from empc_gen.polytope import OPTIMAL, UNBOUNDED, chebyshev_ball, maximise
 from empc_gen.region import DOMAIN
-from empc_gen.solve import Solution
 from empc_gen.spec import N_AXES, Spec
 
 IntArray = NDArray[np.int64]
-STATUS_OK = 0
-STATUS_NONFINITE = -1
-STATUS_DOMAIN = -2
-STATUS_UNAVAILABLE = -3
+# The status codes of the generated C (<NAME>_OK, <NAME>_ERR_...), of `SearchTree.evaluate`
+# and of the Python step: the one list the header, report.json and the Python read.
+STATUS_CODES: dict[str, int] = {"OK": 0, "ERR_NONFINITE": -1, "ERR_DOMAIN": -2,
+                                "ERR_UNAVAILABLE": -3, "ERR_ARGUMENT": -4}
+STATUS_OK = STATUS_CODES["OK"]
+STATUS_NONFINITE = STATUS_CODES["ERR_NONFINITE"]
+STATUS_DOMAIN = STATUS_CODES["ERR_DOMAIN"]
+STATUS_UNAVAILABLE = STATUS_CODES["ERR_UNAVAILABLE"]
+STATUS_ARGUMENT = STATUS_CODES["ERR_ARGUMENT"]  # <name>_reference_window (floating builds)
 MAX_DEPTH = 64
 _KEY_DIGITS = 9
 _SIDE_TOL = 1e-9

@@ -7,8 +7,11 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import daqp
+import numpy as np
 import pytest
 
+from empc_gen.formulate import MPQP
 from empc_gen.spec import Spec, parse_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -77,3 +80,13 @@ def dump_toml(data: dict[str, Any]) -> str:
             lines.append(f"\n[{key}]")
             lines += [f"{k} = {_toml_value(v)}" for k, v in table.items()]
     return "\n".join(lines) + "\n"
+
+
+def daqp_solve(mpqp: MPQP, theta: np.ndarray) -> np.ndarray:
+    """Independent online solve: DAQP's dual active-set method (exact at termination)."""
+    m = mpqp.n_constraints
+    x, _, flag, _ = daqp.solve(np.array(mpqp.H), mpqp.f + mpqp.F @ theta, np.array(mpqp.A),
+                               mpqp.b + mpqp.B @ theta, np.full(m, -1e30),
+                               np.zeros(m, dtype=np.intc))
+    assert flag == 1
+    return np.asarray(x)

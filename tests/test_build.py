@@ -7,15 +7,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_solve import daqp_solve
 
-from conftest import REPO, VARIANT_SPECS, variant
+from conftest import REPO, VARIANT_SPECS, daqp_solve, variant
 from empc_gen.bezier import bernstein_gram
-from empc_gen.build import Controller, load
+from empc_gen.build import load
 from empc_gen.emit import render_files, write_directory
+from empc_gen.explicit import Solution, solve
 from empc_gen.formulate import formulate, theta_from
 from empc_gen.reference import Trajectory, horizon_points
-from empc_gen.solve import Solution, solve
 from empc_gen.spec import Spec
 from empc_gen.tree import SearchTree, build_tree
 from empc_gen.verify import realistic_thetas, uniform_thetas
@@ -205,7 +204,10 @@ def test_controller_refuses_a_non_build_directory(tmp_path: Path) -> None:
 
     with pytest.raises(BuildError, match="not a build directory"):
         load(tmp_path)
-    assert isinstance(Controller, type)
+    (tmp_path / "report.json").write_text('{"name": "empc", "real": "float32", "n_theta": 12, '
+                                          '"n_z": 6, "n_ref": 8, "disturbance": null}')
+    with pytest.raises(BuildError, match=r"empc\.c: missing"):
+        load(tmp_path)
 
 
 def random_segments(rng: np.random.Generator, degree: int) -> list[tuple[np.ndarray, float]]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -14,8 +15,8 @@ import pytest
 from conftest import REPO, variant
 from empc_gen.emit import c_real, render_files, write_directory
 from empc_gen.errors import BuildError
+from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
-from empc_gen.solve import solve
 from empc_gen.tree import build_tree
 
 STRICT = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
@@ -67,12 +68,18 @@ def test_no_recursion_and_no_dynamic_memory(tmp_path: Path) -> None:
     out = build_dir(tmp_path)
     code = (out / "empc.c").read_text()
     assert not re.search(r"\b(malloc|calloc|realloc|free|printf|fopen)\b", code)
-    bodies = re.split(r"\n(?=(?:static )?(?:int|empc_\w+|int16_t|int32_t) empc_\w+\()", code)
+    bodies = re.split(r"\n(?=(?:static )?\w+ empc_\w+\()", code)
+    heads = 0
     for body in bodies:
         head = re.match(r"(?:static )?\w+ (empc_\w+)\(", body)
         if head:
+            heads += 1
             assert f"{head.group(1)}(" not in body[head.end():], head.group(1)
-    assert "static const" not in code or "empc_tables" in code
+    assert heads >= 6   # solve, init, step, reference_window and the helpers were all seen
+    # No mutable file-scope object: every static variable is const (the tables live in
+    # empc_data.c, the reference window's constants here).
+    statics = re.findall(r"^static (?!inline\b)([^;{(]*?)(?:\[[^\]]*\])*\s*=", code, re.M)
+    assert statics and all(decl.startswith("const ") for decl in statics), statics
 
 
 def test_table_literals_are_exact(tmp_path: Path) -> None:
@@ -130,3 +137,67 @@ def test_fixed_point_needs_the_solution_for_its_bound(tmp_path: Path) -> None:
     tree = build_tree(solve(formulate(spec)), spec)
     with pytest.raises(BuildError, match="fixed-point build needs the solution"):
         render_files(tree, spec)
+
+
+# --- the compile matrix: every kind of build, two compilers, two standards, strict ------
+MATRIX_FLAGS = ["-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion", "-Wshadow",
+                "-Wcast-qual"]
+MATRIX_BUILDS = {
+    "float32": ({}, {}), "float64": ({"real": "float64"}, {}),
+    "fixed": ({"real": "fixed"}, {}), "first_move": ({"outputs": "first_move"}, {}),
+    "offset_free": ({}, {"offset_free": True}),
+    "offset_free_fixed": ({"real": "fixed"}, {"offset_free": True}),
+    "offset_free_delay": ({"measurement_delay_ticks": 2}, {"offset_free": True}),
+}
+
+
+@pytest.fixture(scope="module")
+def matrix_builds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    import tomllib
+
+    from conftest import dump_toml
+    from empc_gen.spec import load_spec
+
+    out = {}
+    root = tmp_path_factory.mktemp("matrix")
+    for key, (codegen, options) in MATRIX_BUILDS.items():
+        source = REPO / "examples" / ("paper_offset_free.toml" if options else "paper.toml")
+        data = tomllib.loads(source.read_text())
+        data["codegen"].update(codegen)
+        path = root / f"{key}.toml"
+        path.write_text(dump_toml(data))
+        spec = load_spec(path)
+        solution = solve(formulate(spec))
+        out[key] = write_directory(render_files(build_tree(solution, spec), spec, solution),
+                                   root / key)
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("compiler", COMPILERS)
+@pytest.mark.parametrize("std", ["c99", "c11"])
+def test_compile_matrix(matrix_builds: dict[str, Path], compiler: str, std: str) -> None:
+    """gcc and clang, C99 and C11, -Wconversion -Wshadow -Wcast-qual: no warning at all."""
+    for key, directory in matrix_builds.items():
+        for source in ("empc.c", "empc_data.c"):
+            proc = subprocess.run([compiler, f"-std={std}", *MATRIX_FLAGS, "-I", str(directory),
+                                   "-c", str(directory / source), "-o", os.devnull],
+                                  capture_output=True, text=True)
+            assert proc.returncode == 0 and not proc.stderr, f"{key}/{source}: {proc.stderr}"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
+                    reason="arm-none-eabi-gcc is not installed")
+def test_compile_matrix_arm(matrix_builds: dict[str, Path]) -> None:
+    """Cortex-M4F (hard float) and Cortex-M0+ (soft float), the same strict flags."""
+    arches = {"m4f": ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"],
+              "m0plus": ["-mcpu=cortex-m0plus", "-mthumb", "-mfloat-abi=soft"]}
+    for key, directory in matrix_builds.items():
+        for arch, flags in arches.items():
+            for source in ("empc.c", "empc_data.c"):
+                proc = subprocess.run(["arm-none-eabi-gcc", "-std=c99", *flags, *MATRIX_FLAGS,
+                                       "-I", str(directory), "-c", str(directory / source),
+                                       "-o", os.devnull], capture_output=True, text=True)
+                assert proc.returncode == 0 and not proc.stderr, (
+                    f"{key}/{source} ({arch}): {proc.stderr}")

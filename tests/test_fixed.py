@@ -15,8 +15,8 @@ import pytest
 from conftest import REPO, VARIANT_SPECS, variant
 from empc_gen.build import Controller, load
 from empc_gen.emit import render_files, write_directory
+from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
-from empc_gen.solve import solve
 from empc_gen.tree import SearchTree, build_tree
 from empc_gen.verify import realistic_thetas, uniform_thetas
 

@@ -18,8 +18,8 @@ from empc_gen.build import load
 from empc_gen.cli import main
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import SpecError, TreeError
+from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
-from empc_gen.solve import solve
 from empc_gen.spec import parse_spec
 from empc_gen.tree import build_tree, dumps, loads
 
@@ -137,6 +137,7 @@ BUILDS = [{"real": "float32"}, {"real": "float64"}, {"outputs": "first_move"},
 FIXED_FLAGS = ["-DCTL_FIXED", f"-DCTL_ACCEL_Q16={3 * 2**16}"]  # the paper: |a| <= 3 m/s^2
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("clang") is None, reason="clang (libFuzzer) not installed")
 @pytest.mark.parametrize("codegen", BUILDS, ids=lambda c: "-".join(c.values()))
 def test_libfuzzer_under_asan_and_ubsan(tmp_path: Path, codegen: dict[str, str]) -> None:

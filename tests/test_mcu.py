@@ -18,8 +18,8 @@ from empc_gen import mcu
 from empc_gen.build import Command, Controller, load
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import BuildError
+from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
-from empc_gen.solve import solve
 from empc_gen.spec import Spec, parse_spec
 from empc_gen.templating import render
 from empc_gen.tree import build_tree
@@ -273,6 +273,7 @@ def boot(elf: Path, cpu: int) -> dict[str, object]:
     return seen
 
 
+@pytest.mark.slow
 def test_firmware_builds_boots_and_steps_on_a_tick(paper, tmp_path: Path) -> None:
     """`make -C firmware` (on a copy), then boot each ELF from its vector table."""
     empc_gen = Path(sys.executable).parent / "empc-gen"

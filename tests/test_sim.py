@@ -14,13 +14,13 @@ from empc_gen.build import load
 from empc_gen.cli import main
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import SpecError
+from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
 from empc_gen.sim.flight import flatness, fly, metrics
 from empc_gen.sim.quadrotor import E3, Airframe, Quadrotor, rotation
 from empc_gen.sim.scenario import Scenario, load_scenario, parse_scenario
 from empc_gen.sim.sensors import Latency, MeasurementNoise
 from empc_gen.sim.wind import Wind, WindConfig, dryden_length_m
-from empc_gen.solve import solve
 from empc_gen.spec import load_spec, parse_spec
 from empc_gen.tree import build_tree
 
@@ -149,6 +149,7 @@ def test_sim_cli_writes_the_report(tmp_path: Path, capsys: pytest.CaptureFixture
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("plant", ["rotorpy", "rotorpy-drag"])
 def test_rotorpy_plant_short_flight(paper_flight, plant: str) -> None:
     pytest.importorskip("rotorpy")
@@ -175,6 +176,7 @@ FAULTS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", list(FAULTS))
 def test_in_flight_faults_give_a_status_a_bounded_command_and_recover(
         paper_flight, kind: str) -> None:
@@ -210,6 +212,7 @@ def test_in_flight_faults_give_a_status_a_bounded_command_and_recover(
 INNER_DT = 0.002  # the plant's 500 Hz step
 
 
+@pytest.mark.slow
 def test_dryden_gusts_have_the_set_rms_correlation_and_spectrum() -> None:
     """2000 s at 500 Hz, L / V = 0.2 s: 10,000 correlation times per axis."""
     from scipy.signal import welch
@@ -506,6 +509,7 @@ def _offset_free(tmp_path: Path, real: str, fields: dict[str, object]):
     return spec, scenario, solution, tree, load(out)
 
 
+@pytest.mark.slow
 def test_offset_free_c_flight_matches_an_online_qp_flight(tmp_path: Path) -> None:
     """The explicit C (float32) and one exact QP per tick, same estimator, drag and wind."""
     from empc_gen.sim.implicit import OnlineController
@@ -523,6 +527,7 @@ def test_offset_free_c_flight_matches_an_online_qp_flight(tmp_path: Path) -> Non
     assert figures["settle_time_s"] is not None and figures["steady_rms_m"] <= 0.015
 
 
+@pytest.mark.slow
 def test_offset_free_estimate_converges_to_the_drag_of_the_wind(tmp_path: Path) -> None:
     """Hovering at the end in a steady wind, d = c_r w / m: the drag law is the oracle.
 
@@ -546,6 +551,7 @@ def test_offset_free_estimate_converges_to_the_drag_of_the_wind(tmp_path: Path) 
     assert paper_figures["final_error_m"] > 10 * figures["final_error_m"]
 
 
+@pytest.mark.slow
 def test_offset_free_fixed_point_flight_with_its_estimator(tmp_path: Path) -> None:
     """real = "fixed" with [disturbance]: the integer estimator flies as the float one."""
     spec, scenario, _, tree, controller = _offset_free(tmp_path, "fixed", CALM_WIND)
@@ -557,6 +563,7 @@ def test_offset_free_fixed_point_flight_with_its_estimator(tmp_path: Path) -> No
     assert log.array("d_twin_diff").max() < 1e-2    # the float64 twin, on the same inputs
 
 
+@pytest.mark.slow
 def test_a_declared_measurement_delay_is_compensated(tmp_path: Path) -> None:
     """One tick of latency: ~v dt of error uncompensated, mm with the spec declaring it.
 

@@ -4,16 +4,15 @@ from __future__ import annotations
 
 import itertools
 
-import daqp
 import numpy as np
 import pytest
 from scipy.optimize import linprog
 
 from conftest import PAPER_TOML as PAPER
-from conftest import VARIANT_SPECS, paper_dict, variant
+from conftest import VARIANT_SPECS, daqp_solve, paper_dict, variant
 from empc_gen.coverage import facet_holes, uncovered_points
+from empc_gen.explicit import Solution, solve
 from empc_gen.formulate import MPQP, formulate
-from empc_gen.solve import Solution, solve
 from empc_gen.spec import Spec, parse_spec
 from empc_gen.structure import decompose
 from empc_gen.verify import OnlineQP, realistic_thetas, uniform_thetas
@@ -23,16 +22,6 @@ def box_mpqp(H, f, F, A, b, B, lb, ub) -> MPQP:
     return MPQP(H=np.array(H, float), f=np.array(f, float), F=np.array(F, float),
                 A=np.array(A, float), b=np.array(b, float), B=np.array(B, float),
                 theta_lb=np.array(lb, float), theta_ub=np.array(ub, float))
-
-
-def daqp_solve(mpqp: MPQP, theta: np.ndarray) -> np.ndarray:
-    """Independent online solve: DAQP's dual active-set method (exact at termination)."""
-    m = mpqp.n_constraints
-    x, _, flag, _ = daqp.solve(np.array(mpqp.H), mpqp.f + mpqp.F @ theta, np.array(mpqp.A),
-                               mpqp.b + mpqp.B @ theta, np.full(m, -1e30),
-                               np.zeros(m, dtype=np.intc))
-    assert flag == 1
-    return np.asarray(x)
 
 
 def assert_covered(solution: Solution) -> None:
@@ -239,7 +228,7 @@ def test_paper_without_structure_matches_daqp(paper_spec: Spec) -> None:
 
 def test_batched_regions_equal_one_by_one(paper_spec: Spec) -> None:
     """The stacked KKT path gives the regions `region` gives, set by set."""
-    from empc_gen.solve import _Explorer
+    from empc_gen.explicit import _Explorer
 
     problem = decompose(formulate(paper_spec), separate=False, reduce=False).problems[0]
     rng = np.random.default_rng(3)
@@ -366,7 +355,7 @@ def test_dense_check_points_keep_the_saturated_region_at_every_scale(theta_box: 
 
 
 def test_constant_rows_are_decided_on_the_data() -> None:
-    from empc_gen.solve import _constant_rows
+    from empc_gen.explicit import _constant_rows
 
     rng = np.random.default_rng(0)
     A_b = rng.normal(size=(3, 6))                  # the basis rows: [a, -B scale, -b]

@@ -15,8 +15,8 @@ import pytest
 from conftest import PAPER_TOML, REPO, dump_toml, paper_dict
 from empc_gen.cli import main
 from empc_gen.errors import EmpcError
+from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
-from empc_gen.solve import solve
 from empc_gen.spec import parse_spec
 from empc_gen.sweep import (
     KNOWN_FIELDS,
@@ -161,6 +161,7 @@ def _without_timings(value: Any) -> Any:
     return value
 
 
+@pytest.mark.slow
 def test_sweep_cli_on_its_own_local_cluster(tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
@@ -275,6 +276,7 @@ def test_any_failure_is_a_row_not_a_crash(monkeypatch: pytest.MonkeyPatch) -> No
 # ----------------------------------------------------------------------------- bench specs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", BENCH.FAST)
 def test_fast_bench_spec_solves_exactly(name: str) -> None:
     row, _ = compute_row(paper_dict(), combination(BENCH.SPECS[name]), points=2000)

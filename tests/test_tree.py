@@ -13,9 +13,9 @@ from conftest import VARIANT_SPECS, dump_toml, paper_dict, variant
 from empc_gen.build import load
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import TreeError
+from empc_gen.explicit import Solution, solve
 from empc_gen.formulate import acceleration_rows, control_points, formulate, theta_from
 from empc_gen.polytope import VERTEX_DIM_LIMIT
-from empc_gen.solve import Solution, solve
 from empc_gen.spec import Spec, load_spec
 from empc_gen.tree import (
     FORMAT_VERSION,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,16 @@ class SimulationError(EmpcError):
     """The flight cannot be run as asked (rates, C and Python laws disagreeing)."""
 
 
-FAULT_KINDS = ("nan_measurement", "stale_measurement", "reference_jump", "out_of_domain")
+class FaultKind(StrEnum):
+    """What an in-flight `Fault` does (members equal their strings)."""
+
+    NAN_MEASUREMENT = "nan_measurement"
+    STALE_MEASUREMENT = "stale_measurement"
+    REFERENCE_JUMP = "reference_jump"
+    OUT_OF_DOMAIN = "out_of_domain"
+
+
+FAULT_KINDS: tuple[str, ...] = tuple(FaultKind)
 
 
 @dataclass(frozen=True)
@@ -56,7 +66,7 @@ class Fault:
     ``size_m`` off along x (put it beyond the domain to test that refusal).
     """
 
-    kind: str
+    kind: FaultKind | str
     start_s: float
     end_s: float
     size_m: float = 0.0
@@ -64,6 +74,7 @@ class Fault:
     def __post_init__(self) -> None:
         if self.kind not in FAULT_KINDS:
             raise SimulationError(f"unknown fault {self.kind!r}; one of {', '.join(FAULT_KINDS)}")
+        object.__setattr__(self, "kind", FaultKind(self.kind))
 
     def active(self, t: float) -> bool:
         """Return whether the fault acts at time t."""

@@ -17,10 +17,10 @@ import numpy as np
 
 from empc_gen.bezier import FloatArray
 from empc_gen.build import Command, State
-from empc_gen.estimator import STATUS_NONFINITE, StepLogic
+from empc_gen.estimator import StepLogic
 from empc_gen.formulate import MPQP
 from empc_gen.spec import N_AXES, Spec
-from empc_gen.tree import STATUS_DOMAIN, STATUS_OK, accel_rows
+from empc_gen.tree import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK, accel_rows
 from empc_gen.verify import ExactQP
 
 

@@ -1,0 +1,135 @@
+"""The one-call pipeline: spec -> formulate -> solve -> tree -> emit -> target report.
+
+`generate` is what ``empc-gen build`` runs, and what the benchmarks and the firmware
+build call: it solves the spec, builds the search tree, renders the C files into a
+staging directory, compiles and measures them for the target (sizes, budgets, and on a
+Cortex-M target the emulated instruction counts), and only then installs the directory
+(atomically: a failure leaves nothing behind).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from empc_gen.emit import (
+    install_directory,
+    render_files,
+    require_fresh_directory,
+    staging_directory,
+    write_directory,
+)
+from empc_gen.explicit import Solution, solve
+from empc_gen.formulate import formulate
+from empc_gen.spec import Spec, load_spec
+from empc_gen.tree import SearchTree, build_tree
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class BuildReport:
+    """What `generate` wrote and measured.
+
+    Attributes
+    ----------
+    directory : Path
+        The installed build directory.
+    files : tuple of str
+        The files in it (``<name>.h``, ``<name>.c``, ``<name>_data.c``, ``<name>.empc``,
+        ``report.json``).
+    report : dict
+        The content of ``report.json`` (regions, laws, nodes, depth, table bytes,
+        worst-case multiply-adds, the target's sizes and instruction counts under
+        ``"target"``; fixed-point formats and error bounds).
+    spec : Spec
+    solution : Solution
+        The explicit solution (its regions); ``solution.summary()`` describes it.
+    tree : SearchTree
+        The law the C evaluates, in float64.
+    """
+
+    directory: Path
+    files: tuple[str, ...]
+    report: dict[str, Any]
+    spec: Spec
+    solution: Solution
+    tree: SearchTree
+
+    @property
+    def target(self) -> dict[str, Any]:
+        """Return the target section of the report (sizes, flags, instructions)."""
+        return dict(self.report["target"])
+
+
+def _quiet(_: str) -> None:
+    """Progress callback that says nothing."""
+
+
+def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: str = "host",
+             force: bool = False, separate: bool = True, reduce: bool = True,
+             progress: Progress | None = None) -> BuildReport:
+    """Solve a spec and write its C controller into a new directory.
+
+    Parameters
+    ----------
+    spec_or_path : Spec, str or Path
+        A validated spec, or the path of a TOML spec file.
+    out_dir : str or Path
+        The directory to create; refused if it exists and is not empty, unless ``force``
+        (then replaced atomically).
+    target : {"host", "cortex-m4f", "cortex-m0plus"}
+        Where the sizes (and on a Cortex-M target the instruction counts) are measured.
+    force : bool
+        Replace an existing directory.
+    separate, reduce : bool
+        The solver's structure switches: split into separable blocks, remove invariant
+        directions (both on by default; the tables are the same either way).
+    progress : callable, optional
+        Called with one line per stage (solve progress, compiling); silent by default.
+
+    Returns
+    -------
+    BuildReport
+
+    Raises
+    ------
+    EmpcError
+        A `SpecError` for a bad spec, a `BuildError` when compiling or a budget fails,
+        a `SolverError` / `RegionLimitError` from the solve.
+    """
+    from empc_gen import mcu
+
+    say = progress or _quiet
+    destination = require_fresh_directory(out_dir, force=force)
+    spec = spec_or_path if isinstance(spec_or_path, Spec) else load_spec(spec_or_path)
+    mpqp = formulate(spec)
+    say(f"solving {spec.name}: theta in R^{mpqp.n_theta}, z in R^{mpqp.n_z}, "
+        f"{mpqp.n_constraints} constraints")
+    solution = solve(mpqp, separate=separate, reduce=reduce, progress=say,
+                     max_regions=spec.solver.max_regions)
+    tree = build_tree(solution, spec)
+    files = render_files(tree, spec, solution)
+    info = json.loads(files["report.json"])
+    staging = write_directory(files, staging_directory(destination) / "out")
+    try:
+        say(f"compiling for {target}")
+        built = mcu.target_report(staging, target, spec.mpc.horizon_s / spec.mpc.degree,
+                                  count=spec.codegen.max_instructions is not None
+                                  or target != "host")
+        mcu.check_budgets(built, spec.codegen.max_flash_bytes, spec.codegen.max_instructions,
+                          spec.source)
+        info["target"] = built
+        files["report.json"] = (json.dumps(info, indent=2, sort_keys=True) + "\n").encode()
+        (staging / "report.json").write_bytes(files["report.json"])
+    except BaseException:
+        shutil.rmtree(staging.parent, ignore_errors=True)
+        raise
+    install_directory(staging, destination)
+    shutil.rmtree(staging.parent, ignore_errors=True)
+    return BuildReport(directory=destination, files=tuple(sorted(files)), report=info,
+                       spec=spec, solution=solution, tree=tree)

@@ -1,0 +1,49 @@
+"""The public one-call API: `empc_gen.generate` and `empc_gen.solve` at the top level."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+import empc_gen
+from conftest import PAPER_TOML, dump_toml, paper_dict
+from empc_gen.cli import main
+from empc_gen.errors import EmpcError, SpecError
+
+
+def test_generate_writes_what_the_cli_writes(tmp_path: Path) -> None:
+    report = empc_gen.generate(PAPER_TOML, tmp_path / "api")
+    assert main(["build", str(PAPER_TOML), "-o", str(tmp_path / "cli")]) == 0
+    assert report.directory == tmp_path / "api"
+    assert set(report.files) == {p.name for p in (tmp_path / "cli").iterdir()}
+    for name in report.files:
+        assert (tmp_path / "api" / name).read_bytes() == (tmp_path / "cli" / name).read_bytes()
+    assert report.report["regions"] == report.solution.n_regions == 1849  # 43 x 43 (paper)
+    assert report.target["name"] == "host" and report.target["flash_bytes"] > 0
+    assert report.tree.n_theta == 12 and report.spec.name == "empc"
+
+
+def test_top_level_solve_is_the_explicit_solver(tmp_path: Path) -> None:
+    spec = empc_gen.load_spec(PAPER_TOML)
+    solution = empc_gen.solve(empc_gen.formulate(spec))
+    assert isinstance(solution, empc_gen.Solution) and solution.n_regions == 1849
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        _ = empc_gen.nothing  # type: ignore[attr-defined]
+
+
+def test_generate_refuses_and_loses_nothing(tmp_path: Path) -> None:
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "keep.txt").write_text("mine")
+    with pytest.raises(EmpcError, match="taken: exists and is not an empty directory"):
+        empc_gen.generate(PAPER_TOML, taken)
+    assert [p.name for p in taken.iterdir()] == ["keep.txt"]
+    data = paper_dict()
+    data["mpc"]["degree"] = 1
+    bad = tmp_path / "bad.toml"
+    bad.write_text(dump_toml(data))
+    with pytest.raises(SpecError, match=r"\[mpc\] degree"):
+        empc_gen.generate(bad, tmp_path / "out")
+    assert not (tmp_path / "out").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml", "taken"]
