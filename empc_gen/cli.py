@@ -21,7 +21,7 @@ from empc_gen.emit import (
     write_directory,
 )
 from empc_gen.errors import EmpcError, SolverInternalError
-from empc_gen.explicit import Solution, solve
+from empc_gen.explicit import Solution
 from empc_gen.formulate import MPQP, formulate
 from empc_gen.spec import Spec, load_spec
 from empc_gen.templating import render
@@ -61,13 +61,11 @@ def _progress(line: str) -> None:
 
 
 def _solve(args: argparse.Namespace) -> tuple[Spec, Solution]:
+    from empc_gen.pipeline import solve_spec
+
     spec = load_spec(args.spec)
-    mpqp = formulate(spec)
-    _progress(f"solving {spec.name}: theta in R^{mpqp.n_theta}, z in R^{mpqp.n_z}, "
-              f"{mpqp.n_constraints} constraints")
-    solution = solve(mpqp, separate=not args.no_separate, reduce=not args.no_reduce,
-                     progress=_progress, max_regions=spec.solver.max_regions)
-    return spec, solution
+    return spec, solve_spec(spec, separate=not args.no_separate, reduce=not args.no_reduce,
+                            progress=_progress)
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
@@ -118,8 +116,13 @@ def _cmd_build(args: argparse.Namespace) -> int:
         counted = built.get("instructions") or {}
         worst = (f", worst case {counted['step_worst']} instructions per step"
                  if counted else "")
+        stack = (built.get("stack_bytes") or {}).get("functions", {}).get("step")
+        stack_text = (f", stack {stack['bytes']} bytes per step"
+                      + (" plus the library's" if stack["plus_library"] else "")
+                      if stack else "")
         print(f"{args.target}: {built['flash_bytes']} bytes of flash, {built['ram_bytes']} of "
-              f"RAM{worst}; needs {', '.join(built['undefined_symbols']) or 'nothing else'}")
+              f"RAM{worst}{stack_text}; needs "
+              f"{', '.join(built['undefined_symbols']) or 'nothing else'}")
     else:
         print(f"{args.target}: sizes not measured: {built['missing']}")
     print(f"wrote {target}/: {', '.join(sorted(files))}")

@@ -9,6 +9,8 @@ written exactly and reproducibly: float32 tables as ``%.9g`` of the float32 valu
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -246,8 +248,9 @@ def render_files(tree: SearchTree, spec: Spec,
         "velocity_gain": c_real(spec.mpc.horizon_s / spec.mpc.degree, real),
         **({"l1_c": c_real(observer.velocity_gain, real),
             "l2_c": c_real(observer.disturbance_gain, real)} if observer else {}),
-        "dt_c": c_real(estimator.dyadic(1.0 / spec.codegen.rate_hz), real),
-        "half_dt_c": c_real(0.5 * estimator.dyadic(1.0 / spec.codegen.rate_hz), real),
+        "dt_c": c_real(estimator.step_s(spec), real),
+        "half_dt_c": c_real(0.5 * estimator.step_s(spec), real),
+        "d_bound": reals(observer.bound) if observer else [],
         "theta_lb": reals(tree.theta_lb), "theta_ub": reals(tree.theta_ub),
         "domain": matrix(np.hstack([tree.D, tree.d[:, None]])) if len(tree.d) else [],
         "planes": matrix(lay.planes),
@@ -271,6 +274,18 @@ def _window_context(spec: Spec, real: str) -> dict[str, Any]:
         "gram_inv": [_reals(row, real)
                      for row in np.linalg.inv(bezier.bernstein_gram(degree))],
     }
+
+
+def spec_hash(spec: Spec) -> str:
+    """Return the first 16 hex digits of SHA-256 over the spec's fields (not its path).
+
+    The fields are written as sorted JSON with floats by ``repr``, so the same spec gives
+    the same hash wherever its file lies.
+    """
+    fields = dataclasses.asdict(spec)
+    fields.pop("source", None)
+    text = json.dumps(fields, sort_keys=True, default=str, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
 def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
@@ -303,7 +318,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "block_out": [[str(int(v)) for v in b.out_index] for b in tree.blocks],
         "block_map": [str(v) for v in lay.block_map],
         "move": tree.move.start, "ref_degree": spec.mpc.reference_degree,
-        "status": STATUS_CODES,
+        "status": STATUS_CODES, "spec_hash": spec_hash(spec),
         "horizon_s": f"{spec.mpc.horizon_s:g}",
     }
 

@@ -81,11 +81,27 @@ def dyadic(value: float, bits: int = CONSTANT_BITS) -> float:
     return math.ldexp(round(mantissa * 2**bits), exponent - bits)
 
 
+def step_s(spec: Spec) -> float:
+    """Return the step the estimator and the delay prediction assume: 1 / rate_hz, dyadic."""
+    return dyadic(1.0 / spec.codegen.rate_hz)
+
+
+def since_measurement(earlier: FloatArray, command: FloatArray) -> FloatArray:
+    """Return the commands sent since a delayed measurement, oldest first.
+
+    ``earlier`` holds the commands sent before the last (one per tick of delay, oldest
+    first) and ``command`` the last: with a delay of k ticks the last k commands.
+    """
+    if not len(earlier):
+        return np.zeros((0, N_AXES))
+    return np.vstack([earlier[1:], command])
+
+
 def gains(spec: Spec) -> ObserverGains | None:
     """Return the estimator's constants, or None without ``[disturbance]``."""
     if spec.disturbance is None:
         return None
-    dt = dyadic(1.0 / spec.codegen.rate_hz)
+    dt = step_s(spec)
     pole = math.exp(-2.0 * math.pi * spec.disturbance.bandwidth_hz / spec.codegen.rate_hz)
     return ObserverGains(dt=dt, pole=pole, velocity_gain=dyadic(1.0 - pole * pole),
                          disturbance_gain=dyadic((1.0 - pole) ** 2 / dt),
@@ -113,12 +129,8 @@ class StepState:
         self.command = np.asarray(command, dtype=float)
 
     def since_measurement(self) -> FloatArray:
-        """Return the commands sent since the measurement was taken, oldest first.
-
-        With a delay of k ticks: the last k commands (none without delay).
-        """
-        return np.vstack([self.earlier[1:], self.command]) if len(self.earlier) else (
-            np.zeros((0, N_AXES)))
+        """Return the commands sent since the measurement was taken (`since_measurement`)."""
+        return since_measurement(self.earlier, self.command)
 
     def before_measurement(self) -> FloatArray:
         """Return the command held over the tick before the measurement (the model's u)."""
@@ -170,7 +182,7 @@ class StepLogic:
         self.first_move = first_move
         self.gains = gains(spec)
         self.delay = spec.codegen.measurement_delay_ticks
-        self.dt = dyadic(1.0 / spec.codegen.rate_hz)
+        self.dt = step_s(spec)
         self.state = self._fresh()
         self.theta: FloatArray | None = None  # the last theta formed
 

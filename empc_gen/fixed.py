@@ -640,8 +640,9 @@ def estimator_constants(spec: Spec, q_theta: int) -> dict[str, Any] | None:
     """Return the fixed-point estimator's formats, integers and per-step rounding bound.
 
     The constants (`empc_gen.estimator.gains`) have 24 significant bits, so each is exact
-    in its Q format (Q31 for |c| < 1 down to Q28 for |c| < 8); v^ and d^ live in the
-    theta format. Each step rounds three products (1/2 ulp each): the prediction
+    in the format ``Q(24 - e)``, e its binary exponent (``frexp``): an int32 below 2^24,
+    whatever the rate and bandwidth; v^ and d^ live in the theta format.
+    Each step rounds three products (1/2 ulp each): the prediction
     ``dt (u + d^)``, ``l1 e`` and ``l2 e``, and converts the sent command (exact when
     q_theta >= 16). Against the same observer in exact arithmetic on the same inputs,
     one step moves d^ by at most ``(1 + l2) ulp / 2`` plus the prediction's rounding
@@ -654,10 +655,12 @@ def estimator_constants(spec: Spec, q_theta: int) -> dict[str, Any] | None:
     if observer is None:
         return None
     q: dict[str, int] = {}
-    ints: dict[str, int] = {}
+    ints: dict[str, Any] = {}
     for key, value in (("step", observer.dt), ("l1", observer.velocity_gain),
                        ("l2", observer.disturbance_gain)):
-        q[f"estimator_{key}"] = coef_q(value)
+        # the format that holds the 24 significant bits exactly (an int32 below 2^24;
+        # the int64 products shift by up to 62)
+        q[f"estimator_{key}"] = estimator.CONSTANT_BITS - math.frexp(value)[1]
         integer, error = quantise([value], q[f"estimator_{key}"])
         if error[0] != 0.0:
             raise BuildError(f"estimator constant {key} = {value!r} is not exact in "
@@ -674,6 +677,7 @@ def estimator_constants(spec: Spec, q_theta: int) -> dict[str, Any] | None:
                      "d makes the prediction independent of d), so over k steps at most k "
                      "times this, until the plant's measured velocity corrects it",
     }
+    ints["bound"] = [int(v) for v in quantise(observer.bound, q_theta)[0]]
     return {"q": q, "tables": ints, "bound": bound}
 
 

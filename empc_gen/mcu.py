@@ -22,6 +22,7 @@ cycles: no wait states, pipeline refills or multi-cycle instructions are modelle
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib.util
 import itertools
 import json
@@ -207,6 +208,65 @@ def compile_objects(directory: str | Path, target: str | Target,
              f"compiling {source} for {tgt.name}")
         objects.append(obj)
     return objects
+
+
+_CI_NODE = re.compile(r'node: \{ title: "([^"]+)" label: "([^"]*)"')
+_CI_EDGE = re.compile(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"')
+_CI_BYTES = re.compile(r"\\n(\d+) bytes \((static|dynamic|dynamic,bounded)\)")
+
+
+def stack_usage(directory: str | Path, target: str | Target) -> dict[str, Any] | None:
+    """Return the worst stack of each API function: its deepest call chain's frames.
+
+    Compiles ``<name>.c`` once more with gcc's ``-fstack-usage -fcallgraph-info=su`` (the
+    frame of every function and the calls between them) and walks the call graph from
+    ``<name>_step``, ``_solve``, ``_init`` and ``_reference_window`` (the C has no
+    recursion, so the graph is acyclic). Library functions (libm, memset) have no frame
+    in the graph and are listed apart. None when the compiler lacks the options.
+    """
+    tgt = get_target(target)
+    directory = Path(directory)
+    name = read_report(directory)["name"]
+    with tempfile.TemporaryDirectory(prefix="empc_stack_") as tmp:
+        proc = subprocess.run([tgt.cc, *tgt.cflags, "-fstack-usage", "-fcallgraph-info=su",
+                               "-I", str(directory), "-c", str(directory / f"{name}.c"),
+                               "-o", str(Path(tmp) / "stack.o")],
+                              capture_output=True, text=True, cwd=tmp)
+        graphs = list(Path(tmp).glob("*.ci"))
+        if proc.returncode != 0 or not graphs:
+            return None
+        text = graphs[0].read_text()
+    frames: dict[str, int] = {}
+    labels: dict[str, str] = {}
+    for title, label in _CI_NODE.findall(text):
+        labels[title] = label.split("\\n")[0]
+        match = _CI_BYTES.search(label)
+        if match:
+            frames[title] = int(match.group(1))
+    calls: dict[str, list[str]] = {}
+    for source, target_name in _CI_EDGE.findall(text):
+        calls.setdefault(source, []).append(target_name)
+
+    @functools.cache
+    def deepest(node: str) -> int:
+        return frames.get(node, 0) + max((deepest(c) for c in calls.get(node, [])), default=0)
+
+    def library(node: str, seen: frozenset[str] = frozenset()) -> set[str]:
+        out = set() if node in frames else {labels.get(node, node)}
+        for callee in calls.get(node, []):
+            if callee not in seen:
+                out |= library(callee, seen | {node})
+        return out
+
+    api = {}
+    for function in ("step", "solve", "init", "reference_window"):
+        node = next((t for t in frames if labels.get(t) == f"{name}_{function}"), None)
+        if node is not None:
+            api[function] = {"bytes": deepest(node),
+                             "plus_library": sorted(library(node))}
+    return {"functions": api,
+            "method": "gcc -fstack-usage -fcallgraph-info=su: the deepest call chain's "
+                      "static frames; library functions (plus_library) not included"}
 
 
 def _section_kind(section: str) -> str | None:
@@ -657,7 +717,8 @@ class Emulator:
         self.n_ref = int(self.report["n_ref"])
         self.n_disturbance = self.n_theta - 4 - self.n_ref  # 2 with [disturbance], else 0
         delay = int(self.report.get("measurement_delay_ticks", 0))
-        self.lead_s = delay * dyadic(1.0 / float(self.report.get("rate_hz", 1.0)))
+        rate = float(self.report.get("rate_hz", 1.0))
+        self.lead_s = delay * dyadic(1.0 / rate)  # = delay * estimator.step_s(spec)
         self._width = 8 if self.real == "float64" else 4
 
     def _q(self, key: str) -> int:
@@ -995,7 +1056,8 @@ def target_report(directory: str | Path, target: str | Target, velocity_gain: fl
     total = sizes["total"]
     out |= {"sizes": sizes, "flash_bytes": total["text"] + total["rodata"] + total["data"],
             "ram_bytes": total["data"] + total["bss"], "undefined_symbols": sorted(symbols),
-            "float_helpers": sorted(soft_float_helpers(symbols))}
+            "float_helpers": sorted(soft_float_helpers(symbols)),
+            "stack_bytes": stack_usage(directory, tgt)}
     if count and tgt.cpu is not None and importlib.util.find_spec("unicorn") is not None:
         emulator = Emulator(directory, tgt)
         deepest = deepest_thetas(directory, limit=4)

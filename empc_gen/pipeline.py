@@ -70,6 +70,17 @@ def _quiet(_: str) -> None:
     """Progress callback that says nothing."""
 
 
+def solve_spec(spec: Spec, *, separate: bool = True, reduce: bool = True,
+               progress: Progress | None = None) -> Solution:
+    """Formulate a spec's mpQP (eq. 36) and solve it, within the spec's region limit."""
+    say = progress or _quiet
+    mpqp = formulate(spec)
+    say(f"solving {spec.name}: theta in R^{mpqp.n_theta}, z in R^{mpqp.n_z}, "
+        f"{mpqp.n_constraints} constraints")
+    return solve(mpqp, separate=separate, reduce=reduce, progress=say,
+                 max_regions=spec.solver.max_regions)
+
+
 def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: str = "host",
              force: bool = False, separate: bool = True, reduce: bool = True,
              progress: Progress | None = None) -> BuildReport:
@@ -107,11 +118,7 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
     say = progress or _quiet
     destination = require_fresh_directory(out_dir, force=force)
     spec = spec_or_path if isinstance(spec_or_path, Spec) else load_spec(spec_or_path)
-    mpqp = formulate(spec)
-    say(f"solving {spec.name}: theta in R^{mpqp.n_theta}, z in R^{mpqp.n_z}, "
-        f"{mpqp.n_constraints} constraints")
-    solution = solve(mpqp, separate=separate, reduce=reduce, progress=say,
-                     max_regions=spec.solver.max_regions)
+    solution = solve_spec(spec, separate=separate, reduce=reduce, progress=say)
     tree = build_tree(solution, spec)
     files = render_files(tree, spec, solution)
     info = json.loads(files["report.json"])

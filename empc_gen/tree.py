@@ -136,6 +136,7 @@ class SearchTree:
         The acceleration bounds: first moves are clamped to them (exact at t = 0, a check
         point; it removes rounding only).
     n_regions : int
+        The number of critical regions of the solution the tree was built from.
     n_disturbance : int
         2 where theta ends with the disturbance estimate (dx, dy) and the first move is
         ``x''(0) - d``; 0 for the paper's theta.
@@ -851,6 +852,9 @@ def loads(blob: bytes, source: str = "<bytes>") -> SearchTree:
                           tables=tables, blocks=blocks, accel_lo=arrays["accel_lo"],
                           accel_hi=arrays["accel_hi"], n_regions=int(header["n_regions"]),
                           n_disturbance=int(header["n_disturbance"]))
+        if tree.n_disturbance not in (0, N_AXES) or (
+                tree.n_theta - 2 * N_AXES - tree.n_disturbance) % N_AXES:
+            raise bad(f"n_disturbance {tree.n_disturbance} with n_theta {tree.n_theta}")
     except TreeError:
         raise
     except (KeyError, ValueError, TypeError, IndexError) as exc:

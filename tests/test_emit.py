@@ -8,6 +8,7 @@ import re
 import shutil
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -142,12 +143,16 @@ def test_fixed_point_needs_the_solution_for_its_bound(tmp_path: Path) -> None:
 # --- the compile matrix: every kind of build, two compilers, two standards, strict ------
 MATRIX_FLAGS = ["-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion", "-Wshadow",
                 "-Wcast-qual"]
-MATRIX_BUILDS = {
+MATRIX_BUILDS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "float32": ({}, {}), "float64": ({"real": "float64"}, {}),
     "fixed": ({"real": "fixed"}, {}), "first_move": ({"outputs": "first_move"}, {}),
     "offset_free": ({}, {"offset_free": True}),
     "offset_free_fixed": ({"real": "fixed"}, {"offset_free": True}),
     "offset_free_delay": ({"measurement_delay_ticks": 2}, {"offset_free": True}),
+    # 500 Hz: the estimator's step 0.002 s needs Q32 to hold its 24 bits exactly
+    "offset_free_fixed_500hz": ({"real": "fixed", "rate_hz": 500}, {"offset_free": True}),
+    # a uniform box equal to the disturbance bound: no per-parameter bounds in the tables
+    "offset_free_uniform_box": ({}, {"offset_free": True, "domain": {"theta_box": 2.5}}),
 }
 
 
@@ -164,6 +169,7 @@ def matrix_builds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         source = REPO / "examples" / ("paper_offset_free.toml" if options else "paper.toml")
         data = tomllib.loads(source.read_text())
         data["codegen"].update(codegen)
+        data["domain"].update(options.get("domain", {}))
         path = root / f"{key}.toml"
         path.write_text(dump_toml(data))
         spec = load_spec(path)

@@ -47,3 +47,23 @@ def test_generate_refuses_and_loses_nothing(tmp_path: Path) -> None:
         empc_gen.generate(bad, tmp_path / "out")
     assert not (tmp_path / "out").exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml", "taken"]
+
+
+def test_stack_bytes_follow_the_call_graph(tmp_path: Path) -> None:
+    """report.json's stack of step: its own frame at least, all frames at most (.su)."""
+    import re
+    import subprocess
+
+    report = empc_gen.generate(PAPER_TOML, tmp_path / "b")
+    stack = report.target["stack_bytes"]
+    if stack is None:
+        pytest.skip("the host compiler has no -fcallgraph-info")
+    step = stack["functions"]["step"]
+    subprocess.run(["cc", "-std=c99", "-O2", "-fstack-usage", "-I", str(tmp_path / "b"), "-c",
+                    str(tmp_path / "b" / "empc.c"), "-o", str(tmp_path / "x.o")], check=True,
+                   cwd=tmp_path)
+    frames = {m.group(1): int(m.group(2)) for m in re.finditer(
+        r":(\w+)\t(\d+)\t", (tmp_path / "x.su").read_text())}
+    assert frames["empc_step"] <= step["bytes"] <= sum(frames.values())
+    assert step["bytes"] > frames["empc_step"]          # it calls the evaluator
+    assert "asinf" in step["plus_library"] and stack["functions"]["init"]["bytes"] <= 16

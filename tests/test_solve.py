@@ -390,13 +390,13 @@ def test_region_limit_error_message(capsys: pytest.CaptureFixture[str]) -> None:
 
 def test_internal_solver_failure_exits_3(monkeypatch: pytest.MonkeyPatch,
                                          capsys: pytest.CaptureFixture[str]) -> None:
-    from empc_gen import cli
+    from empc_gen import cli, pipeline
     from empc_gen.errors import SolverInternalError
 
     def broken(*args: object, **kwargs: object) -> None:
         raise SolverInternalError("HiGHS ended an LP with status 'Unknown'")
 
-    monkeypatch.setattr(cli, "solve", broken)
+    monkeypatch.setattr(pipeline, "solve", broken)   # what every command solves through
     assert cli.main(["solve", str(PAPER)]) == 3
     err = capsys.readouterr().err
     assert "internal solver failure" in err and "Unknown" in err and "Traceback" not in err

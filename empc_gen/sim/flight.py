@@ -19,9 +19,9 @@ import numpy as np
 
 from empc_gen import bezier
 from empc_gen.bezier import FloatArray
-from empc_gen.build import Controller
+from empc_gen.build import Controller, State
 from empc_gen.errors import EmpcError
-from empc_gen.estimator import StepLogic, predict
+from empc_gen.estimator import StepLogic, StepState, predict, since_measurement, update
 from empc_gen.formulate import theta_from
 from empc_gen.reference import Trajectory, horizon_points
 from empc_gen.sim.implicit import OnlineController
@@ -268,13 +268,15 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineControlle
         # rounding the tolerance covers, so the estimate is clipped to the exact bound.
         estimate = (np.clip(state.disturbance, -bound, bound)
                     if state.disturbance is not None else None)
+        if command.status != 0 and estimate is not None and twin.gains is not None:
+            # a failed step keeps the old estimate; the C formed theta with the updated one
+            estimate = update(_step_state(before), measured[2:], twin.gains)[1]
         if fixed and isinstance(controller, Controller):  # the inputs it got: round(x 2^q)
             theta = theta_from(_quantised(controller, measured), _quantised(
                 controller, reference), spec, estimate)
         else:  # with a measurement delay, at the C's prediction from its own history
-            since = (np.vstack([before.earlier[1:], before.command]) if len(before.earlier)
-                     else np.zeros((0, 2)))
-            now = predict(measured[:2], measured[2:], since,
+            now = predict(measured[:2], measured[2:],
+                          since_measurement(before.earlier, before.command),
                           estimate if estimate is not None else np.zeros(2), twin.dt)
             theta = theta_from(np.r_[now], reference, spec, estimate)
         status, accel_py = tree.first_move(theta)
@@ -305,6 +307,15 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineControlle
             vehicle.step(dt, command.roll, command.pitch, scenario.yaw_rad,
                          scenario.altitude_m)
     return log
+
+
+def _step_state(state: State) -> StepState:
+    """Return a controller's state as the Python step's (for `estimator.update`)."""
+    return StepState(command=state.command,
+                     velocity=state.velocity if state.velocity is not None else np.zeros(2),
+                     disturbance=(state.disturbance if state.disturbance is not None
+                                  else np.zeros(2)),
+                     primed=state.primed, earlier=state.earlier)
 
 
 def _quantised(controller: Controller, values: FloatArray) -> FloatArray:
