@@ -153,6 +153,19 @@ def predict(position: FloatArray, velocity: FloatArray, commands: FloatArray,
     return p, v
 
 
+def step_theta(spec: Spec, position: FloatArray, velocity: FloatArray, reference: FloatArray,
+               since: FloatArray, disturbance: FloatArray | None) -> FloatArray:
+    """Return the theta ``<name>_step`` forms: eq. 30 at the measurement predicted forward.
+
+    ``since`` are the commands sent since the (delayed) measurement (`since_measurement`;
+    none without delay), ``disturbance`` the estimate d^ the step uses (None without
+    ``[disturbance]``), which also drives the prediction.
+    """
+    d = disturbance if disturbance is not None else np.zeros(N_AXES)
+    now = predict(position, velocity, since, d, step_s(spec))
+    return theta_from(np.r_[now], reference, spec, disturbance)
+
+
 def update(state: StepState, velocity: FloatArray, g: ObserverGains) -> tuple[
         FloatArray, FloatArray]:
     """Return the estimate (v^, d^) after a measured velocity (not yet committed)."""
@@ -182,7 +195,6 @@ class StepLogic:
         self.first_move = first_move
         self.gains = gains(spec)
         self.delay = spec.codegen.measurement_delay_ticks
-        self.dt = step_s(spec)
         self.state = self._fresh()
         self.theta: FloatArray | None = None  # the last theta formed
 
@@ -198,9 +210,8 @@ class StepLogic:
         """Return (status, u) and update the state as ``<name>_step`` does."""
         v_est, d_est = (update(self.state, velocity, self.gains) if self.gains is not None
                         else (None, None))
-        now = np.r_[predict(position, velocity, self.state.since_measurement(),
-                            d_est if d_est is not None else np.zeros(N_AXES), self.dt)]
-        theta = theta_from(now, reference, self.spec, d_est)
+        theta = step_theta(self.spec, position, velocity, reference,
+                           self.state.since_measurement(), d_est)
         self.theta = theta
         status, u = (self.first_move(theta) if np.isfinite(yaw)
                      else (STATUS_NONFINITE, np.zeros(N_AXES)))

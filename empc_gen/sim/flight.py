@@ -13,7 +13,7 @@ import json
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,10 +21,8 @@ from empc_gen import bezier
 from empc_gen.bezier import FloatArray
 from empc_gen.build import Controller, State
 from empc_gen.errors import EmpcError
-from empc_gen.estimator import StepLogic, StepState, predict, since_measurement, update
-from empc_gen.formulate import theta_from
+from empc_gen.estimator import StepLogic, StepState, since_measurement, step_theta, update
 from empc_gen.reference import Trajectory, horizon_points
-from empc_gen.sim.implicit import OnlineController
 from empc_gen.sim.quadrotor import Airframe, Quadrotor
 from empc_gen.sim.rotorpy_plant import RotorPyQuadrotor
 from empc_gen.sim.scenario import Scenario
@@ -32,6 +30,9 @@ from empc_gen.sim.sensors import Latency, MeasurementNoise
 from empc_gen.sim.wind import Wind
 from empc_gen.spec import Spec
 from empc_gen.tree import SearchTree
+
+if TYPE_CHECKING:  # implicit.py uses this module's flatness
+    from empc_gen.sim.implicit import OnlineController
 
 INNER_RATE_HZ = 500.0
 SETTLE_ERROR_M = 0.2
@@ -271,14 +272,13 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineControlle
         if command.status != 0 and estimate is not None and twin.gains is not None:
             # a failed step keeps the old estimate; the C formed theta with the updated one
             estimate = update(_step_state(before), measured[2:], twin.gains)[1]
+        seen, seen_reference = measured, reference
         if fixed and isinstance(controller, Controller):  # the inputs it got: round(x 2^q)
-            theta = theta_from(_quantised(controller, measured), _quantised(
-                controller, reference), spec, estimate)
-        else:  # with a measurement delay, at the C's prediction from its own history
-            now = predict(measured[:2], measured[2:],
-                          since_measurement(before.earlier, before.command),
-                          estimate if estimate is not None else np.zeros(2), twin.dt)
-            theta = theta_from(np.r_[now], reference, spec, estimate)
+            seen = _quantised(controller, measured)
+            seen_reference = _quantised(controller, reference)
+        # with a measurement delay, at the C's prediction from its own command history
+        theta = step_theta(spec, seen[:2], seen[2:], seen_reference,
+                           since_measurement(before.earlier, before.command), estimate)
         status, accel_py = tree.first_move(theta)
         if status == 0:
             tol = agreement_tol if agreement_tol is not None else (

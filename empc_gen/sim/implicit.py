@@ -19,6 +19,7 @@ from empc_gen.bezier import FloatArray
 from empc_gen.build import Command, State
 from empc_gen.estimator import StepLogic
 from empc_gen.formulate import MPQP
+from empc_gen.sim.flight import flatness
 from empc_gen.spec import N_AXES, Spec
 from empc_gen.tree import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK, accel_rows
 from empc_gen.verify import ExactQP
@@ -64,8 +65,6 @@ class OnlineController:
 
     def step(self, position: Any, velocity: Any, yaw: float, reference: Any) -> Command:
         """``<name>_step`` with the online QP in place of the explicit law."""
-        from empc_gen.sim.flight import flatness
-
         status, u = self.logic.step(np.asarray(position, dtype=float),
                                     np.asarray(velocity, dtype=float), float(yaw),
                                     np.asarray(reference, dtype=float))
