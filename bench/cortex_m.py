@@ -22,9 +22,9 @@ run in unicorn (empc_gen.mcu.Emulator), in one run:
   region (H-representation and full law, float32), the sections of the controller's objects
   and of the firmware (make -C firmware).
 
-DAQP is counted with a basic-block hook (`BlockMachine`: per translated block, the Thumb
-instructions it holds), which is an order of magnitude faster in Python than
-empc_gen.mcu's per-instruction hook; the two counters are compared on a sample of DAQP
+DAQP is counted with the basic-block hook (``Machine.call(..., by_block=True)``: per
+translated block, the Thumb instructions it holds), which is an order of magnitude faster
+in Python than the per-instruction hook; the two counters are compared on a sample of DAQP
 solves and must agree exactly (``counter_check`` in the JSON). Writes
 build/bench/results.json (sections "cortex_m4", "cortex_m0plus" and "memory", other
 sections kept) and prints a table.
@@ -64,9 +64,6 @@ from empc_gen.formulate import MPQP, formulate
 from empc_gen.mcu import (
     LINK_FLAGS,
     LINK_LIBS,
-    RAM_BASE,
-    RAM_KB,
-    STOP_ADDRESS,
     TARGETS,
     Emulator,
     Machine,
@@ -76,6 +73,7 @@ from empc_gen.mcu import (
     compile_objects,
     deepest_thetas,
     elf_symbols,
+    linker_script,
     read_report,
     section_sizes,
     soft_float_helpers,
@@ -83,6 +81,8 @@ from empc_gen.mcu import (
     undefined_symbols,
 )
 from empc_gen.spec import load_spec
+from empc_gen.toolchain import SECTION_CFLAGS, STRICT_CFLAGS
+from empc_gen.tree import load as load_tree
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = Path(__file__).resolve().parent
@@ -112,37 +112,10 @@ TOL = {"float32": 1e-5, "f64": 1e-6}
 
 M4F = TARGETS["cortex-m4f"]
 DAQP_CFLAGS = ("-O2", "-ffunction-sections", "-fdata-sections")
-DRIVER_CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic",
-                 "-ffunction-sections", "-fdata-sections")
+DRIVER_CFLAGS = (*STRICT_CFLAGS, *SECTION_CFLAGS)
 DAQP_HEAP_BYTES = 8192
 # libgcc's double-precision helpers (RTABI and generic names): soft-float doubles
 DOUBLE_HELPER = re.compile(r"__aeabi_(?:d\w+|cd\w+|[fi]2d|ui2d|u?l2d)|__\w*df\w*")
-DAQP_LD = """/* Emulation layout of bench/cortex_m.py (as empc_gen's mcu_emu.ld.j2): the glue first,
- * below mcu_driver_end (not counted), then DAQP, the driver's counted functions and the
- * libraries; code and read-only data in flash at 0x0, RAM at 0x20000000. */
-ENTRY(daqp_mcu_setup)
-MEMORY
-{
-    FLASH (rx) : ORIGIN = 0x00000000, LENGTH = 1024K
-    RAM (rwx) : ORIGIN = 0x20000000, LENGTH = 64K
-}
-SECTIONS
-{
-    .text :
-    {
-        mcu_driver_begin = .;
-        KEEP(*(.text.glue))
-        mcu_driver_end = .;
-        *(.text .text.*)
-        *(.rodata .rodata.*)
-        . = ALIGN(4);
-    } > FLASH
-    .ARM.extab : { *(.ARM.extab* .gnu.linkonce.armextab.*) } > FLASH
-    .ARM.exidx : { *(.ARM.exidx* .gnu.linkonce.armexidx.*) } > FLASH
-    .data : { *(.data .data.*) . = ALIGN(4); } > RAM AT > FLASH
-    .bss (NOLOAD) : { *(.bss .bss.* COMMON) . = ALIGN(4); } > RAM
-}
-"""
 
 
 def log(message: str) -> None:
@@ -229,7 +202,8 @@ def emulate(target_name: str, key: str, directory: Path, spec_path: Path,
     work = WORK / "elf" / f"{key}_{target.name}"
     emulator = Emulator(directory, target, workdir=work)
     assert emulator.elf is not None
-    deepest = deepest_thetas(directory)
+    deepest = deepest_thetas(load_tree(directory / f"{report['name']}.empc"),
+                             float32=report["real"] == "float32")
     deep_z = np.array([solution.evaluate(th) for th in deepest])
     deep_moves = np.array([online_host.first_move(spec, th, z) for th, z in
                            zip(deepest, deep_z, strict=True)])
@@ -298,49 +272,6 @@ def emulate(target_name: str, key: str, directory: Path, spec_path: Path,
 
 
 # --- DAQP in emulation ---------------------------------------------------------------------
-class BlockMachine(Machine):
-    """`Machine` with a faster counter: one hook call per translated block.
-
-    Every instruction of a block unicorn reports runs (a block ends at the first branch),
-    and the instructions of an IT block that fail their condition lie inside the block,
-    so counting the Thumb instructions of each block (`thumb_size`) gives the count of
-    empc_gen.mcu's per-instruction counter (``Machine.call``, IT blocks counted whole);
-    `main` checks that on a sample.
-    """
-
-    def call_blocks(self, function: str, *, count_from: str | None = None,
-                    timeout_s: float = 60.0) -> int:
-        uc, arm, uc_mod = self._uc, self._arm, self._uc_mod
-        code = self._code
-        cache: dict[tuple[int, int], int] = self.__dict__.setdefault("_block_sizes", {})
-        count = 0
-
-        def hook(_uc: Any, address: int, size: int, _user: Any) -> None:
-            nonlocal count
-            n = cache.get((address, size))
-            if n is None:
-                n, at = 0, address
-                while at < address + size:
-                    at += thumb_size(code, at)
-                    n += 1
-                cache[(address, size)] = n
-            count += n
-
-        entry = self.address(function)
-        uc.reg_write(arm.UC_ARM_REG_SP, RAM_BASE + RAM_KB * 1024)
-        uc.reg_write(arm.UC_ARM_REG_LR, STOP_ADDRESS | 1)
-        begin = self.address(count_from) if count_from else 0
-        handle = uc.hook_add(uc_mod.UC_HOOK_BLOCK, hook, None, begin, len(code) - 1)
-        try:
-            uc.emu_start(entry | 1, STOP_ADDRESS, int(timeout_s * 1e6), 0)
-        finally:
-            uc.hook_del(handle)
-        pc = int(uc.reg_read(arm.UC_ARM_REG_PC))
-        if pc & ~1 != STOP_ADDRESS:
-            raise SystemExit(f"cortex_m: {function} did not return (pc 0x{pc:x})")
-        return count
-
-
 def reals(values: Any) -> list[str]:
     return [repr(float(v) + 0.0) for v in np.asarray(values, dtype=float).ravel()]
 
@@ -395,8 +326,8 @@ def build_daqp(mpqp: MPQP, precision: str) -> tuple[Path, list[Path], str]:
                  str(out / "daqp_mcu_driver.o")])
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
         list(pool.map(run, jobs))
-    script = out / "daqp_emu.ld"
-    script.write_text(DAQP_LD)
+    script = linker_script(out / "daqp_emu.ld", entry="daqp_mcu_setup",
+                           driver="*(.text.glue)")
     objects = [out / f"{s}.o" for s in online_host.DAQP_SOURCES]
     elf = out / "daqp.elf"
     run([M4F.cc, *M4F.arch_flags, *LINK_FLAGS, "-T", str(script),
@@ -409,7 +340,7 @@ class DaqpRunner:
     """The DAQP ELF in unicorn: set up once, then cold or warm solves."""
 
     def __init__(self, elf: Path, precision: str, n_theta: int, n_z: int) -> None:
-        self.machine = BlockMachine(elf, M4F)
+        self.machine = Machine(elf, M4F)
         self.dtype = "<f4" if precision == "single" else "<f8"
         self.width = 4 if precision == "single" else 8
         self.n_z = n_z
@@ -422,7 +353,7 @@ class DaqpRunner:
         m = self.machine
         m.reset()
         m.write("daqp_mcu_theta", np.asarray(theta, dtype=self.dtype).tobytes())
-        m.call_blocks("daqp_mcu_setup")
+        m.call("daqp_mcu_setup", by_block=True)
         if self._status() < 0:
             raise SystemExit(f"cortex_m: setup_daqp failed ({self._status()})")
         self.heap_used = int(np.frombuffer(m.read("daqp_mcu_heap_used", 4), "<u4")[0])
@@ -436,13 +367,13 @@ class DaqpRunner:
         if slow:  # empc_gen.mcu's per-instruction counter
             count = m.call(function, count_from="mcu_driver_end")
         else:
-            count = m.call_blocks(function, count_from="mcu_driver_end")
+            count = m.call(function, count_from="mcu_driver_end", by_block=True)
         x = np.frombuffer(m.read("daqp_mcu_x", self.n_z * self.width), self.dtype).astype(float)
         iterations = int(np.frombuffer(m.read("daqp_mcu_iterations", 4), "<i4")[0])
         return count, self._status(), iterations, x
 
     def empty(self) -> None:
-        self.machine.call_blocks("daqp_mcu_empty")
+        self.machine.call("daqp_mcu_empty", by_block=True)
 
     def profile(self, thetas: FloatArray, top: int = 12) -> dict[str, Any]:
         """Share of the counted instructions per function over cold solves."""

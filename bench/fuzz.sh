@@ -20,7 +20,7 @@ for build in "real=float32" "real=float64" "outputs=first_move" "real=fixed" "re
   "$ROOT/.venv/bin/empc-gen" build "$WORK/spec.toml" -o "$WORK/c" > /dev/null 2>&1
   # shellcheck disable=SC2086
   clang -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
-    -DCTL_HEADER='"empc.h"' -DCTL_PREFIX=empc_ -DCTL_TABLES=empc_tables -DCTL_N_THETA=12 \
+    -DCTL_HEADER='"empc_internal.h"' -DCTL_PREFIX=empc_ -DCTL_TABLES=empc_tables -DCTL_N_THETA=12 \
     -DCTL_N_Z=6 $flags -I "$WORK/c" "$ROOT/tests/c/fuzz_controller.c" "$WORK/c/empc.c" \
     "$WORK/c/empc_data.c" -lm -o "$WORK/fuzz"
   (cd "$WORK" && ./fuzz -runs="$RUNS" -max_len=256 2>&1 | grep -E "^Done|ERROR|SUMMARY" | sed "s/^/$build: /")

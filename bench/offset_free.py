@@ -31,14 +31,11 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from empc_gen import generate
 from empc_gen.build import load
-from empc_gen.emit import render_files, write_directory
-from empc_gen.explicit import solve
-from empc_gen.formulate import formulate
 from empc_gen.sim.flight import fly, metrics
 from empc_gen.sim.scenario import parse_scenario
 from empc_gen.spec import parse_spec
-from empc_gen.tree import build_tree
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "paper_offset_free.toml"
@@ -90,11 +87,8 @@ def main() -> int:
             data["mpc"].update(mpc)
             data["codegen"].update(codegen)
             spec = parse_spec(data, source=str(EXAMPLE))
-            solution = solve(formulate(spec))
-            tree = build_tree(solution, spec)
-            directory = write_directory(render_files(tree, spec, solution),
-                                        Path(tmp) / f"c{index}")
-            controller = load(directory)
+            built = generate(spec, Path(tmp) / f"c{index}", budgets=False)
+            tree, controller = built.tree, load(built.directory)
             for name, plant, fields, target in flights(args.quick, latency):
                 if weights.startswith("paper") and "noise" in name:
                     continue

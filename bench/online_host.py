@@ -45,12 +45,12 @@ from numpy.typing import NDArray
 
 from empc_gen import generate
 from empc_gen.bezier import FloatArray
-from empc_gen.build import CFLAGS as EMPC_CFLAGS
 from empc_gen.errors import EmpcError
 from empc_gen.explicit import Solution, solve
 from empc_gen.formulate import MPQP, acceleration_rows, control_points, formulate, theta_from
 from empc_gen.reference import Trajectory, horizon_points
 from empc_gen.spec import Spec, load_spec
+from empc_gen.toolchain import STRICT_CFLAGS as EMPC_CFLAGS
 from empc_gen.verify import realistic_thetas
 
 ROOT = Path(__file__).resolve().parents[1]

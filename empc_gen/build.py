@@ -1,15 +1,20 @@
 """Compile a generated C directory with cffi and load it as a `Controller` (host SIL).
 
-``load(DIR)`` reads ``DIR/report.json`` for the sizes, compiles ``<name>.c`` and
-``<name>_data.c`` with the same strict flags CI uses into a module in a temporary
-directory, and returns a `Controller` whose methods take and return numpy arrays.
+``load(DIR)`` reads ``DIR/report.json`` for the sizes, takes the cffi declarations from
+the public header ``<name>.h`` itself (`empc_gen.toolchain.header_declarations`),
+compiles ``<name>.c`` and ``<name>_data.c`` with the strict flags of every build
+(`empc_gen.toolchain.STRICT_CFLAGS`) into a module in a temporary directory, loads it
+and removes the directory, and returns a `Controller` whose methods take and return
+numpy arrays.
 """
 
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -23,11 +28,10 @@ from cffi import FFI
 from numpy.typing import NDArray
 
 from empc_gen.bezier import FloatArray
-from empc_gen.emit import cdef
 from empc_gen.errors import BuildError
+from empc_gen.toolchain import STRICT_CFLAGS, header_declarations
 
-CFLAGS = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
-_counter = [0]
+_module_numbers = itertools.count(1)  # each load is a new extension module
 
 
 def to_fixed(values: Any, q: int) -> NDArray[np.int64]:
@@ -182,41 +186,41 @@ def load(directory: str | Path, *, extra_cflags: list[str] | None = None) -> Con
     directory = Path(directory).resolve()  # the compile runs elsewhere: -I must be absolute
     try:
         report = json.loads((directory / "report.json").read_text())
-        name = report["name"]
-        declarations = cdef(name, report["real"], int(report["n_theta"]), int(report["n_z"]),
-                            int(report["n_ref"]), report["disturbance"] is not None,
-                            int(report.get("measurement_delay_ticks", 0)))
+        name = str(report["name"])
     except (OSError, ValueError, KeyError) as exc:
         raise BuildError(f"{directory}: not a build directory ({exc})") from None
-    sources = [directory / f"{name}.c", directory / f"{name}_data.c"]
+    sources = [directory / f"{name}.c", directory / f"{name}_data.c", directory / f"{name}.h"]
     for source in sources:
         if not source.is_file():
             raise BuildError(f"{source}: missing")
-    _counter[0] += 1
-    module = f"_empc_{name}_{_counter[0]}"
+    cc = os.environ.get("CC", "cc")
+    module = f"_empc_{name}_{next(_module_numbers)}"
     ffi = FFI()
-    ffi.cdef(declarations)
+    ffi.cdef(header_declarations(directory / f"{name}.h", cc))
+    flags = [*STRICT_CFLAGS, "-fPIC", *(extra_cflags or [])]
     workdir = Path(tempfile.mkdtemp(prefix="empc_build_"))
-    flags = [*CFLAGS, "-fPIC", *(extra_cflags or [])]
-    objects = []
-    for source in sources:  # the generated code, with the strict flags
-        obj = workdir / (source.stem + ".o")
-        proc = subprocess.run([os.environ.get("CC", "cc"), *flags, "-I", str(directory), "-c",
-                               str(source), "-o", str(obj)], capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise BuildError(f"{source}: compiling with {' '.join(flags)} failed:\n"
-                             f"{proc.stderr.strip()}")
-        objects.append(str(obj))
-    ffi.set_source(module, f'#include "{name}.h"', include_dirs=[str(directory)],
-                   extra_objects=objects, libraries=["m"],
-                   extra_link_args=[f for f in flags if f.startswith("-fsanitize")])
     try:
-        library = ffi.compile(tmpdir=str(workdir), verbose=False)
-    except Exception as exc:  # cffi raises VerificationError, distutils errors, ...
-        raise BuildError(f"{directory}: compiling the controller failed: {exc}") from None
-    spec = importlib.util.spec_from_file_location(module, library)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[module] = mod
-    spec.loader.exec_module(mod)
+        objects = []
+        for source in sources[:2]:  # the generated code, with the strict flags
+            obj = workdir / (source.stem + ".o")
+            proc = subprocess.run([cc, *flags, "-I", str(directory), "-c", str(source), "-o",
+                                   str(obj)], capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise BuildError(f"{source}: compiling with {' '.join(flags)} failed:\n"
+                                 f"{proc.stderr.strip()}")
+            objects.append(str(obj))
+        ffi.set_source(module, f'#include "{name}.h"', include_dirs=[str(directory)],
+                       extra_objects=objects, libraries=["m"],
+                       extra_link_args=[f for f in flags if f.startswith("-fsanitize")])
+        try:
+            library = ffi.compile(tmpdir=str(workdir), verbose=False)
+        except Exception as exc:  # cffi raises VerificationError, distutils errors, ...
+            raise BuildError(f"{directory}: compiling the controller failed: {exc}") from None
+        spec = importlib.util.spec_from_file_location(module, library)
+        assert spec is not None and spec.loader is not None
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[module] = mod
+        spec.loader.exec_module(mod)  # dlopen: the file may go once loaded
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
     return Controller(mod.lib, mod.ffi, report, directory)

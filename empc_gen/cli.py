@@ -15,17 +15,14 @@ import numpy as np
 
 from empc_gen.emit import (
     install_directory,
-    render_files,
     require_fresh_directory,
     staging_directory,
-    write_directory,
 )
 from empc_gen.errors import EmpcError, SolverInternalError
 from empc_gen.explicit import Solution
 from empc_gen.formulate import MPQP, formulate
 from empc_gen.spec import Spec, load_spec
 from empc_gen.templating import render
-from empc_gen.tree import build_tree
 from empc_gen.tree import describe as describe_tree
 from empc_gen.tree import load as load_tree
 from empc_gen.verify import verify
@@ -131,6 +128,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 def _cmd_sim(args: argparse.Namespace) -> int:
     from empc_gen.build import load
+    from empc_gen.pipeline import generate
     from empc_gen.sim.flight import fly, metrics, reference_excess, write_report
     from empc_gen.sim.scenario import load_scenario
 
@@ -143,14 +141,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
                   f"at t = {excess.t_s:.2f} s, beyond {excess.limit_mps2:.3g} (the bounds"
                   + (" less the disturbance bound" if spec.disturbance is not None else "")
                   + "): it will lag there")
-    tree = build_tree(solution, spec)
     staging = staging_directory(target)
     try:
-        controller_dir = write_directory(render_files(tree, spec, solution),
-                                         staging / "controller")
-        _progress(f"compiling {controller_dir.name}/ and flying {scenario.duration_s:g} s at "
+        built = generate(spec, staging / "controller", solution=solution, budgets=False)
+        _progress(f"compiling {built.directory.name}/ and flying {scenario.duration_s:g} s at "
                   f"{spec.codegen.rate_hz:g} Hz")
-        log = fly(spec, scenario, load(controller_dir), tree, plant=args.plant)
+        log = fly(spec, scenario, load(built.directory), built.tree, plant=args.plant)
         figures = metrics(log, spec, scenario, args.plant)
         written = write_report(log, figures, staging)
     except BaseException:

@@ -17,7 +17,6 @@ import os
 import shutil
 import tempfile
 from collections.abc import Iterable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +24,7 @@ import numpy as np
 
 from empc_gen import __version__, bezier, estimator, fixed
 from empc_gen.errors import BuildError
-from empc_gen.explicit import Solution
+from empc_gen.layout import Layout, layout
 from empc_gen.spec import Spec
 from empc_gen.templating import render
 from empc_gen.tree import STATUS_CODES, SearchTree, dumps
@@ -55,110 +54,6 @@ def c_real(value: float, real: str) -> str:
 
 def _reals(values: Iterable[float], real: str) -> list[str]:
     return [c_real(float(v), real) for v in np.asarray(list(values), dtype=float).ravel()]
-
-
-@dataclass(frozen=True)
-class Layout:
-    """The flattened tables of a tree, as the C code sees them.
-
-    Only inner nodes are stored: a child reference is an inner node's index or, flagged,
-    the law of a leaf, so leaves cost no storage of their own.
-    """
-
-    node_plane: list[int]
-    node_left: list[int]
-    node_right: list[int]
-    planes: list[list[float]]
-    laws: list[list[list[float]]]
-    block_root: list[int]
-    block_map: list[int]
-    maps: list[tuple[Any, Any]]
-    n_rho: int
-    n_block_theta: int
-    n_block_out: int
-    depth: int
-    ref_type: str
-    ref_bytes: int
-    plane_type: str
-    plane_bytes: int
-
-    @property
-    def n_inner(self) -> int:
-        """Number of stored (inner) nodes."""
-        return len(self.node_plane)
-
-
-def _ref_encoding(n_inner: int, n_laws: int) -> tuple[str, int]:
-    """Return (C type, bytes) of a child reference: one byte while both fit in 7 bits."""
-    top = max(n_inner, n_laws)
-    if top < 2**7:
-        return "uint8_t", 1
-    if top < 2**15:
-        return "int16_t", 2
-    return "int32_t", 4
-
-
-def _leaf_ref(law: int, ref_type: str) -> int:
-    return 0x80 | law if ref_type == "uint8_t" else -1 - law
-
-
-def layout(tree: SearchTree) -> Layout:
-    """Concatenate the tables of all distinct blocks with global indices."""
-    dims = {(tree.tables[b.table].n_rho, len(b.theta_index), len(b.out_index))
-            for b in tree.blocks}
-    if len(dims) != 1:
-        raise BuildError("the generated C needs blocks of equal dimensions; got "
-                         f"(reduced parameters, parameters, outputs) = {sorted(dims)}")
-    (n_rho, n_block_theta, n_block_out), = dims
-    n_inner = sum(int(np.sum(t.node_plane >= 0)) for t in tree.tables)
-    n_laws = sum(len(t.laws) for t in tree.tables)
-    ref_type, ref_bytes = _ref_encoding(n_inner, n_laws)
-    planes: list[list[float]] = []
-    laws: list[list[list[float]]] = []
-    node_plane: list[int] = []
-    node_left: list[int] = []
-    node_right: list[int] = []
-    roots: list[int] = []
-    for table in tree.tables:
-        base_plane, base_law = len(planes), len(laws)
-        inner = np.flatnonzero(table.node_plane >= 0)
-        index = {int(node): len(node_plane) + i for i, node in enumerate(inner)}
-
-        def ref(node: int, table: Any = table, index: Any = index, base_law: int = base_law,
-                ) -> int:
-            if table.node_plane[node] >= 0:
-                return int(index[node])
-            return _leaf_ref(int(table.node_next[node]) + base_law, ref_type)
-
-        roots.append(ref(0))
-        for node in inner:
-            node_plane.append(int(table.node_plane[node]) + base_plane)
-            node_left.append(ref(int(table.node_next[node])))
-            node_right.append(ref(int(table.node_next[node]) + 1))
-        planes.extend(table.planes.tolist())
-        laws.extend(table.laws.tolist())
-    if not node_plane:  # C has no empty arrays: one node and plane, never visited
-        node_plane, node_left, node_right = [0], [roots[0]], [roots[0]]
-    if not planes:
-        planes = [[0.0] * (n_rho + 1)]
-    plane_type, plane_bytes = ("uint8_t", 1) if len(planes) <= 256 else ("int16_t", 2)
-    # Blocks with equal reduction and lift matrices (the paper's axes) share one map.
-    maps: list[tuple[Any, Any]] = []
-    block_map = []
-    for b in tree.blocks:
-        for position, (R, lift) in enumerate(maps):
-            if np.array_equal(R, b.to_reduced) and np.array_equal(lift, b.lift):
-                block_map.append(position)
-                break
-        else:
-            maps.append((b.to_reduced, b.lift))
-            block_map.append(len(maps) - 1)
-    return Layout(node_plane=node_plane, node_left=node_left, node_right=node_right,
-                  planes=planes, laws=laws, block_root=[roots[b.table] for b in tree.blocks],
-                  block_map=block_map, maps=maps, n_rho=n_rho, n_block_theta=n_block_theta,
-                  n_block_out=n_block_out, depth=max(t.depth for t in tree.tables),
-                  ref_type=ref_type, ref_bytes=ref_bytes, plane_type=plane_type,
-                  plane_bytes=plane_bytes)
 
 
 def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
@@ -200,6 +95,7 @@ def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
         "status_codes": {k: v for k, v in STATUS_CODES.items()
                          if real != "fixed" or k != "ERR_ARGUMENT"},
         "n_ref": 2 * (spec.mpc.reference_degree + 1), "horizon_s": spec.mpc.horizon_s,
+        "velocity_gain_s": spec.mpc.horizon_s / spec.mpc.degree,  # T / n: lam1 = x + (T/n) v
         "measurement_delay_ticks": spec.codegen.measurement_delay_ticks,
         "rate_hz": spec.codegen.rate_hz,
         "disturbance": None if (observer := estimator.gains(spec)) is None else {
@@ -209,31 +105,35 @@ def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
     }
 
 
-def render_files(tree: SearchTree, spec: Spec,
-                 solution: Solution | None = None) -> dict[str, bytes]:
+def render_files(tree: SearchTree, spec: Spec, plan: fixed.FixedPlan | None = None,
+                 measured: dict[str, Any] | None = None) -> dict[str, bytes]:
     """Return every file of a build directory, by name.
 
     Parameters
     ----------
     tree : SearchTree
+        As `empc_gen.tree.build_tree` made it.
     spec : Spec
-    solution : Solution, optional
-        The solution the tree was built from; fixed-point builds need its regions for the
-        derived error bound.
+    plan : FixedPlan, optional
+        The fixed-point plan of a ``real = "fixed"`` build (`empc_gen.fixed.plan`); made
+        here from the tree when not given.
+    measured : dict, optional
+        What `empc_gen.mcu.target_report` measured on these files (stack, instructions):
+        the header states it and ``report.json`` holds it under "target". Only the
+        header's comments and the report depend on it.
     """
     real = spec.codegen.real
     lay = layout(tree)
-    info = report(tree, spec, lay)
+    info = report(tree, spec, lay) | ({"target": measured} if measured is not None else {})
     box = tree.uniform_box()
     observer = estimator.gains(spec)
+    cost = {"cost": _cost_context(measured)}
     if real == "fixed":
-        if solution is None:
-            raise BuildError("a fixed-point build needs the solution (for its error bound)")
-        plan = fixed.plan(tree, spec, solution, np.array(lay.planes), np.array(lay.laws),
-                          lay.maps)
+        plan = plan if plan is not None else fixed.plan(tree, spec)
         info |= plan.report
         return _files(tree, spec, info, "controller_fixed.c.j2",
-                      _shared_context(tree, spec, lay, info) | _fixed_context(plan, box))
+                      _shared_context(tree, spec, lay, info) | _fixed_context(plan, box)
+                      | cost)
 
     def reals(values: Any) -> list[str]:
         return _reals(np.asarray(values, dtype=float).ravel(), real)
@@ -258,9 +158,26 @@ def render_files(tree: SearchTree, spec: Spec,
         "map_reduce": [matrix(R) for R, _ in lay.maps],
         "map_lift": [matrix(lift) for _, lift in lay.maps],
         "accel_lo": reals(spec.mpc.accel_min), "accel_hi": reals(spec.mpc.accel_max),
-        **_window_context(spec, real),
+        **_window_context(spec, real), **cost,
     }
     return _files(tree, spec, info, "controller.c.j2", context)
+
+
+def _cost_context(measured: dict[str, Any] | None) -> dict[str, Any] | None:
+    """Return the header's cost lines from a target report (None: not measured)."""
+    if measured is None or measured.get("stack_bytes") is None:
+        return None
+    order = ("step", "solve", "reference_window", "init")
+    frames = measured["stack_bytes"]["functions"]
+    counted = measured.get("instructions") or {}
+    worst = {"step": counted.get("step_worst"), "solve": counted.get("solve_worst"),
+             "reference_window": (counted.get("reference_window") or {}).get("worst")}
+    return {
+        "target": measured["name"], "cc": measured["cc"],
+        "stack": ", ".join(f"{f} {frames[f]['bytes']}" for f in order if f in frames),
+        "instructions": ", ".join(f"{f} {worst[f]}" for f in order
+                                  if worst.get(f) is not None),
+    }
 
 
 def _window_context(spec: Spec, real: str) -> dict[str, Any]:
@@ -335,23 +252,22 @@ def _fixed_context(plan: fixed.FixedPlan, box: float | None) -> dict[str, Any]:
 
     return {
         "fixed": True, "c_type": C_TYPES["fixed"], "q": plan.q,
-        "estimator": tab["estimator"],
-        "shifts": plan.report["shifts"],
-        "theta_box": str(tab["box"]) if box is not None else None,
-        "theta_lb": ints(tab["theta_lb"]), "theta_ub": ints(tab["theta_ub"]),
-        "domain": matrix(tab["domain"]) if len(tab["domain"]) else [],
-        "planes": matrix(tab["planes"]),
-        "laws": [matrix(law) for law in tab["laws"]],
-        "map_reduce": [matrix(R) for R in tab["map_reduce"]],
-        "map_lift": [matrix(lift) for lift in tab["map_lift"]],
-        "accel_lo": ints(tab["accel_lo"]), "accel_hi": ints(tab["accel_hi"]),
-        "theta_anchor": ints(tab["theta_anchor"]), "out_q": ints(tab["out_q"]),
-        "cordic_atan": ints(tab["atan"]), "velocity_gain": tab["velocity_gain"],
-        "velocity_max": (tab["velocity_max"] if tab["velocity_max"] < fixed.INT32_MAX
-                         else None),
-        **{key: tab[key] for key in ("hover_thrust", "gravity_w", "inverse_gain",
-                                     "mass_over_gain", "half_pi", "two_pi_q28",
-                                     "inv_two_pi_q33")},
+        "estimator": tab.estimator, "shifts": plan.shifts,
+        "theta_box": str(tab.box) if box is not None else None,
+        "theta_lb": ints(tab.theta_lb), "theta_ub": ints(tab.theta_ub),
+        "domain": matrix(tab.domain) if len(tab.domain) else [],
+        "planes": matrix(tab.planes),
+        "laws": [matrix(law) for law in tab.laws],
+        "map_reduce": [matrix(R) for R in tab.map_reduce],
+        "map_lift": [matrix(lift) for lift in tab.map_lift],
+        "accel_lo": ints(tab.accel_lo), "accel_hi": ints(tab.accel_hi),
+        "theta_anchor": ints(tab.theta_anchor), "out_q": ints(tab.out_q),
+        "cordic_atan": ints(tab.atan), "velocity_gain": tab.velocity_gain,
+        "velocity_max": (tab.velocity_max if tab.velocity_max < fixed.INT32_MAX else None),
+        "hover_thrust": tab.hover_thrust, "gravity_w": tab.gravity_w,
+        "inverse_gain": tab.inverse_gain, "mass_over_gain": tab.mass_over_gain,
+        "half_pi": tab.half_pi, "two_pi_q28": tab.two_pi_q28,
+        "inv_two_pi_q33": tab.inv_two_pi_q33,
     }
 
 
@@ -361,18 +277,12 @@ def _files(tree: SearchTree, spec: Spec, info: dict[str, Any], controller: str,
     name = spec.name
     return {
         f"{name}.h": render("header.h.j2", **context).encode(),
+        f"{name}_internal.h": render("internal.h.j2", **context).encode(),
         f"{name}.c": render(controller, **context).encode(),
         f"{name}_data.c": render("data.c.j2", **context).encode(),
         f"{name}.empc": dumps(tree),
         "report.json": (json.dumps(info, indent=2, sort_keys=True) + "\n").encode(),
     }
-
-
-def cdef(name: str, real: str, n_theta: int, n_z: int, n_ref: int, disturbance: bool,
-         delay: int = 0) -> str:
-    """Return the cffi declarations of a build's API (rendered from cdef.h.j2)."""
-    return render("cdef.h.j2", name=name, c_type=C_TYPES[real], n_theta=n_theta, n_z=n_z,
-                  n_ref=n_ref, disturbance=disturbance, real=real, delay=delay)
 
 
 def require_fresh_directory(directory: str | Path, *, force: bool = False) -> Path:

@@ -48,14 +48,22 @@ from empc_gen.coverage import facet_holes, uncovered_points
 from empc_gen.errors import RegionLimitError, SolverError, SolverInternalError
 from empc_gen.formulate import MPQP
 from empc_gen.polytope import (
-    LP,
     chebyshev_ball,
+    count_programs,
     facet_point,
     facet_rows,
     normalise,
     vertex_facets,
 )
-from empc_gen.region import DOMAIN, DUAL, PRIMAL, CriticalRegion, IntArray, RegionLocator
+from empc_gen.region import (
+    DOMAIN,
+    DUAL,
+    PRIMAL,
+    CriticalRegion,
+    IntArray,
+    RegionLocator,
+    law_key,
+)
 from empc_gen.structure import ReducedProblem, Structure, decompose
 
 Progress = Callable[[str], None]
@@ -126,9 +134,7 @@ class Solution:
         keys = set()
         for index, sol in enumerate(self.solutions):
             for region in sol.regions:
-                law = np.hstack([region.K, region.k[:, None]])
-                scale = max(1.0, float(np.abs(law).max()))
-                keys.add((index, tuple(np.round(law.ravel() / scale, 9))))
+                keys.add((index, law_key(np.hstack([region.K, region.k[:, None]]))))
         return len(keys)
 
     @property
@@ -415,7 +421,6 @@ class _Explorer:
         self.exact: set[tuple[int, int]] = set()
         # (index in regions, row) of facets proven covered, kept from one round to the next
         self.covered: set[tuple[int, int]] = set()
-        self.lps_at_start = LP.count
         self.graph_steps = 0
         self.holes = 0
 
@@ -433,17 +438,9 @@ class _Explorer:
         n_c = p.A.shape[0]
         act = list(active)
         basis = _basis_rows(p.A, act)
-        # KKT on the basis rows: lambda = L theta + offset, z = K theta + k, and the slack
-        # b + B theta - A z = S_rows theta + s_off of every constraint under this law.
         if basis:
-            M = self.AHA[np.ix_(basis, basis)]
-            solved = -np.linalg.solve(M, np.hstack([self.slack_B[basis],
-                                                    self.slack_b[basis, None]]))
-            L, offset = solved[:, :-1], solved[:, -1]
-            K = -(self.HinvF + self.HinvAT[:, basis] @ L)
-            k = -(self.Hinvf + self.HinvAT[:, basis] @ offset)
-            S_rows = self.slack_B + self.AHA[:, basis] @ L
-            s_off = self.slack_b + self.AHA[:, basis] @ offset
+            L, offset, K, k, S_rows, s_off = (a[0] for a in self._kkt(np.array([basis])))
+            offset, k, s_off = offset[:, 0], k[:, 0], s_off[:, 0]
         else:
             L = np.zeros((0, p.n_theta))
             offset = np.zeros(0)
@@ -475,6 +472,25 @@ class _Explorer:
             return None
         return self._close(active, E, e, kind_raw[keep], index_raw[keep], K, k,
                            tuple(cone_sets))
+
+    def _kkt(self, sets: IntArray) -> tuple[FloatArray, ...]:
+        """Solve the KKT system (eq. 36) on each row set of ``sets`` (shape (n, size)).
+
+        With the set's rows active and independent: the multipliers ``lambda = L theta +
+        offset``, the law ``z = K theta + k`` and every constraint's slack
+        ``b + B theta - A z = S_rows theta + s_off``; offsets as (n, rows, 1) columns.
+        """
+        solved = -np.linalg.solve(self.AHA[sets[:, :, None], sets[:, None, :]],
+                                  np.concatenate([self.slack_B[sets],
+                                                  self.slack_b[sets][:, :, None]], axis=2))
+        L, offset = solved[:, :, :-1], solved[:, :, -1:]
+        AHA_S = np.ascontiguousarray(self.AHA[:, sets].transpose(1, 0, 2))
+        HAT_S = np.ascontiguousarray(self.HinvAT[:, sets].transpose(1, 0, 2))
+        S_rows = self.slack_B + AHA_S @ L
+        s_off = self.slack_b[:, None] + AHA_S @ offset
+        K = -(self.HinvF + HAT_S @ L)
+        k = -(self.Hinvf[:, None] + HAT_S @ offset)
+        return L, offset, K, k, S_rows, s_off
 
     def _close(self, active: tuple[int, ...], E: FloatArray, e: FloatArray, kind: IntArray,
                index: IntArray, K: FloatArray, k: FloatArray,
@@ -518,16 +534,8 @@ class _Explorer:
         if not keys:
             return out
         n = len(keys)
-        solved = -np.linalg.solve(self.AHA[sets[:, :, None], sets[:, None, :]],
-                                  np.concatenate([self.slack_B[sets],
-                                                  self.slack_b[sets][:, :, None]], axis=2))
-        L, offset = solved[:, :, :-1], solved[:, :, -1:]
-        AHA_S = np.ascontiguousarray(self.AHA[:, sets].transpose(1, 0, 2))
-        HAT_S = np.ascontiguousarray(self.HinvAT[:, sets].transpose(1, 0, 2))
-        S_rows = self.slack_B + AHA_S @ L
-        s_off = self.slack_b + (AHA_S @ offset)[:, :, 0]
-        K = -(self.HinvF + HAT_S @ L)
-        k = -(self.Hinvf + (HAT_S @ offset)[:, :, 0])
+        L, offset, K, k, S_rows, s_off = self._kkt(sets)
+        k, s_off = k[:, :, 0], s_off[:, :, 0]
         constant, value, identically_zero = _constant_rows(self.W, sets)
         S_rows[constant] = 0.0
         s_off[constant] = value[constant]
@@ -802,13 +810,14 @@ def solve_problem(problem: ReducedProblem, *, tolerance: float = 1e-8,
     """Return every full-dimensional critical region of one reduced problem."""
     start = time.monotonic()
     explorer = _Explorer(problem, tolerance, progress, certify, max_regions)
-    regions = explorer.run()
+    with count_programs() as tally:
+        regions = explorer.run()
     if not regions:
         raise SolverError("no full-dimensional critical region was found; the domain is too "
                           "large or too thin for the tolerance")
     stats = SolveStats(regions=len(regions), graph_steps=explorer.graph_steps,
                        oracle_calls=explorer.oracle.calls, holes_filled=explorer.holes,
-                       lps=LP.count - explorer.lps_at_start, seconds=time.monotonic() - start,
+                       lps=tally.programs, seconds=time.monotonic() - start,
                        coverage=explorer.coverage,
                        thin_regions=sum(r.radius <= explorer.tol for r in regions),
                        smallest_radius=min(r.radius for r in regions))

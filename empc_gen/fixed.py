@@ -61,7 +61,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -69,10 +69,10 @@ import numpy as np
 from empc_gen import estimator
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
-from empc_gen.explicit import Solution
+from empc_gen.layout import layout
 from empc_gen.polytope import INFEASIBLE, LP, OPTIMAL
 from empc_gen.spec import N_AXES, Spec
-from empc_gen.tree import SearchTree, Table, table_regions
+from empc_gen.tree import Cell, SearchTree, Table
 
 INT32_MAX = 2**31 - 1
 API_Q = 16            # yaw, roll, pitch (rad), acceleration (m/s^2) and thrust (N)
@@ -219,8 +219,8 @@ def _lp_extremes(E: FloatArray, e: FloatArray, leaf_law: FloatArray, law: FloatA
     return np.array(points) if points else None
 
 
-def wrong_leaf_error(table: Table, regions: Any, region_laws: list[FloatArray],
-                     eps: list[FloatArray], margin: list[float],
+def wrong_leaf_error(table: Table, cells: tuple[Cell, ...], eps: list[FloatArray],
+                     margin: list[float],
                      clamp: dict[int, tuple[float, float, FloatArray]]) -> list[FloatArray]:
     """Largest output error of a leaf reached by plane tests that err by at most ``eps``.
 
@@ -236,7 +236,7 @@ def wrong_leaf_error(table: Table, regions: Any, region_laws: list[FloatArray],
     ----------
     table : Table
         One table of the tree (local plane indices).
-    regions, region_laws : sequence
+    cells : tuple of Cell
         The table's critical regions (reduced coordinates) and their laws ``[K | k]``.
     eps : list of ndarray, shape (n_planes,)
         Each plane test's error bound, in units of ``a . rho``, per arithmetic variant;
@@ -256,7 +256,7 @@ def wrong_leaf_error(table: Table, regions: Any, region_laws: list[FloatArray],
     n_out = table.n_out
     worst = [np.zeros(n_out) for _ in eps]
     width = table.n_rho + 1
-    laws = np.array(region_laws)
+    laws = np.array([cell.law for cell in cells])
     lo = np.full(n_out, -np.inf)
     hi = np.full(n_out, np.inf)
     gain = np.zeros((n_out, table.n_rho))
@@ -265,22 +265,16 @@ def wrong_leaf_error(table: Table, regions: Any, region_laws: list[FloatArray],
     total = laws[:, :, :-1] + gain[None]                               # the outputs' gains
     constant = np.all(np.abs(total) <= 1e-12 * max(1.0, float(np.abs(laws).max())), axis=2)
     # Each leaf: its path constraints (rows [a | b] of a . rho <= b) and plane indices.
-    stack: list[tuple[int, list[FloatArray], list[int]]] = [(0, [], [])]
-    while stack:
-        node, rows, planes = stack.pop()
-        p = int(table.node_plane[node])
-        if p >= 0:
-            left = int(table.node_next[node])
-            stack.append((left, [*rows, table.planes[p]], [*planes, p]))
-            stack.append((left + 1, [*rows, -table.planes[p]], [*planes, p]))
-            continue
-        leaf_law = table.laws[int(table.node_next[node])]
+    for steps, leaf in table.paths():
+        planes = [p for p, _ in steps]
+        rows = [-table.planes[p] if right else table.planes[p] for p, right in steps]
+        leaf_law = table.laws[leaf]
         path = np.array(rows).reshape(-1, width)
         scale = np.linalg.norm(path[:, :-1], axis=1)
         path = path / scale[:, None]
         differs = ~np.all(np.isclose(laws, leaf_law[None], rtol=1e-12, atol=1e-12), axis=2)
         for r in np.flatnonzero(np.any(differs, axis=1)):
-            region = regions[r]
+            region = cells[r]
             E = np.vstack([path[:, :-1], region.E])
             for v, (eps_v, margin_v) in enumerate(zip(eps, margin, strict=True)):
                 # The computed rho lies within margin of the true one, which lies in some
@@ -305,49 +299,143 @@ def wrong_leaf_error(table: Table, regions: Any, region_laws: list[FloatArray],
 
 
 @dataclass(frozen=True)
+class Formats:
+    """Fractional bits q of every value and table of a fixed-point build (x = int / 2^q).
+
+    ``theta`` is the API's theta, position, velocity and reference; ``z`` the API's
+    Lambda2; ``api`` (16) the yaw, roll, pitch, acceleration and thrust. ``rho``,
+    ``plane_sum``, ``domain_sum`` and ``out`` (one per block output row) are the sums the
+    evaluator forms; the others are the coefficient tables and constants named so in
+    ``<name>_data.c``; ``estimator_*`` exist with ``[disturbance]``.
+    """
+
+    theta: int
+    z: int
+    rho: int
+    plane_sum: int
+    domain_sum: int
+    out: tuple[int, ...]
+    map_reduce: int
+    map_lift: int
+    plane_a: int
+    plane_b: int
+    law_K: int  # noqa: N815 (the law's K, as in report.json)
+    law_k: int
+    domain_D: int  # noqa: N815 (the domain's D)
+    domain_d: int
+    velocity_gain: int
+    api: int
+    cordic_vector: int
+    cordic_angle: int
+    cordic_iterations: int
+    cordic_inverse_gain: int
+    cordic_mass: int
+    estimator_step: int | None = None
+    estimator_l1: int | None = None
+    estimator_l2: int | None = None
+
+    def as_dict(self) -> dict[str, Any]:
+        """Return the formats as ``report.json`` "q_formats" states them."""
+        return {k: list(v) if isinstance(v, tuple) else v
+                for k, v in asdict(self).items() if v is not None}
+
+
+@dataclass(frozen=True)
+class EstimatorTables:
+    """The fixed-point estimator's constants, exact (see `estimator_constants`).
+
+    ``step`` (1 / rate_hz), the gains ``l1`` and ``l2`` in their formats of `Formats`,
+    and the disturbance bound per axis in the theta format.
+    """
+
+    step: int
+    l1: int
+    l2: int
+    bound: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class FixedTables:
+    """The integer tables and constants of ``<name>_data.c`` and ``<name>.c``.
+
+    The tree tables are in the layout of `empc_gen.layout.Layout` (concatenated blocks);
+    each entry is ``round(x * 2^q)`` in its format of `Formats`.
+    """
+
+    map_reduce: tuple[np.ndarray, ...]
+    map_lift: tuple[np.ndarray, ...]
+    planes: np.ndarray
+    laws: np.ndarray
+    domain: np.ndarray
+    accel_lo: tuple[int, ...]
+    accel_hi: tuple[int, ...]
+    velocity_gain: int
+    theta_anchor: tuple[int, ...]
+    out_q: tuple[int, ...]
+    box: int | None
+    theta_lb: np.ndarray
+    theta_ub: np.ndarray
+    velocity_max: int
+    atan: tuple[int, ...]
+    inverse_gain: int
+    mass_over_gain: int
+    gravity_w: int
+    hover_thrust: int
+    half_pi: int
+    two_pi_q28: int
+    inv_two_pi_q33: int
+    estimator: EstimatorTables | None
+
+
+@dataclass(frozen=True)
 class FixedPlan:
     """Formats, integer tables and derived figures of a fixed-point build.
 
     Attributes
     ----------
-    q : dict
-        Fractional bits: ``theta`` (API: theta, position, velocity, reference), ``z`` (API
-        Lambda2), ``rho``, ``plane_sum``, ``domain_sum``, ``out`` (per block output row),
-        and the coefficient tables ``map_reduce``, ``map_lift``, ``plane_a``,
-        ``plane_b``, ``law_K``, ``law_k``, ``domain_D``, ``domain_d``,
-        ``velocity_gain``, plus the fixed ``api`` (16) and CORDIC formats.
-    tables : dict
-        Integer tables by name, in the layout of `empc_gen.emit.Layout`.
+    q : Formats
+        Fractional bits of every value and table.
+    tables : FixedTables
+        The quantised tables and constants.
+    shifts : dict
+        Per evaluation site (``rho``, ``plane``, ``law``, ``domain``, ``velocity_gain``)
+        the right shifts of its products and constants, as the evaluator applies them.
     report : dict
         What ``report.json`` states: formats, the interval analysis and the error bound.
     """
 
-    q: dict[str, Any]
-    tables: dict[str, Any]
+    q: Formats
+    tables: FixedTables
+    shifts: dict[str, dict[str, Any]]
     report: dict[str, Any]
 
 
-def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
-         laws: FloatArray, maps: list[tuple[FloatArray, FloatArray]]) -> FixedPlan:
+def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
     """Choose the formats of a tree's tables, quantise them and bound the error.
 
     Parameters
     ----------
     tree : SearchTree
-        The float64 law.
+        The float64 law, as `empc_gen.tree.build_tree` made it: its tables' cells (the
+        critical regions) bound a wrong leaf's error.
     spec : Spec
-        Gives the axes, the vehicle (mass, gravity) and T / n.
-    solution : Solution
-        The solution the tree was built from: its regions bound a wrong leaf's error.
-    planes, laws : ndarray
-        The concatenated tables of every block (``[a | b]`` and ``[K | k]``).
-    maps : list of (to_reduced, lift)
-        The distinct block maps, in paper coordinates.
+        Gives the axes, the vehicle (mass, gravity), T / n and the estimator.
 
     Returns
     -------
     FixedPlan
+
+    Raises
+    ------
+    BuildError
+        When the tree carries no cells (read from a ``.empc`` file), or a value of the
+        domain does not fit its int32 format.
     """
+    if any(not table.cells for table in tree.tables):
+        raise BuildError("a fixed-point plan needs the tree as build_tree made it (with its "
+                         "critical regions); a tree read from a .empc file has none")
+    lay = layout(tree)
+    planes, laws, maps = np.array(lay.planes), np.array(lay.laws), lay.maps
     n_theta = tree.n_theta
     _, anchor = theta_axes(spec, n_theta)
     T = relative_transform(spec, n_theta)
@@ -513,8 +601,7 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
     # K rho + k of rho: |g| (the lift's share, exact) + max |K_r + g| (the true law's).
     lipschitz = np.zeros(n_out)
     base = 0
-    for index, (table, (regions, region_laws)) in enumerate(zip(
-            tree.tables, table_regions(solution, spec), strict=True)):
+    for index, table in enumerate(tree.tables):
         block = next(blk for blk in tree.blocks if blk.table == index)
         axis_of = int(block.out_index[move_rows[0]]) - tree.move.start
         lift_move = block.lift[move_rows[0]]
@@ -525,12 +612,12 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
                              "real = fixed needs the invariant directions removed")
         clamp = {move_rows[0]: (float(tree.accel_lo[axis_of]), float(tree.accel_hi[axis_of]),
                                 g)}
-        gains = np.array(region_laws)[:, :, :-1]
+        gains = np.array([cell.law for cell in table.cells])[:, :, :-1]
         lip = np.linalg.norm(gains, axis=2).max(axis=0)
         lip[move_rows[0]] = float(np.linalg.norm(g) + np.linalg.norm(
             gains[:, move_rows[0]] + g, axis=1).max())
         lipschitz = np.maximum(lipschitz, lip)
-        found = wrong_leaf_error(table, regions, region_laws,
+        found = wrong_leaf_error(table, table.cells,
                                  [e[base:base + len(table.planes)] for e in eps_v], margins,
                                  clamp)
         wrong_v = [np.maximum(w, f) for w, f in zip(wrong_v, found, strict=True)]
@@ -570,31 +657,30 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
     cordic = _cordic_constants(spec, accel)
     attitude = _attitude_bound(cordic, spec, accel)
     worst_accel = max(v["step_first_move_mps2"] for v in bounds.values())
-    q: dict[str, Any] = {
-        "theta": q_theta, "z": q_z, "rho": q_rho, "plane_sum": q_s, "domain_sum": q_ds,
-        "out": q_out, "map_reduce": q_R, "map_lift": q_L, "plane_a": q_a, "plane_b": q_b,
-        "law_K": q_K, "law_k": q_k, "domain_D": q_D, "domain_d": q_d, "velocity_gain": q_g,
-        "api": API_Q, **cordic["q"], **(observer["q"] if observer else {})}
-    tables = {
-        "map_reduce": [r for r, _ in reduce_q], "map_lift": [m for m, _ in lift_q],
-        "planes": np.hstack([a_q, b_q[:, None]]),
-        "laws": np.concatenate([K_q, k_q[:, :, None]], axis=2),
-        "domain": np.hstack([D_q, d_q[:, None]]),
-        "accel_lo": lo_q, "accel_hi": hi_q, "velocity_gain": int(g_q),
-        "theta_anchor": [int(v) for v in anchor], "out_q": q_out,
-        "box": int(quantise(box, q_theta)[0]) if tree.uniform_box() is not None else None,
-        "theta_lb": quantise(tree.theta_lb, q_theta)[0],
-        "theta_ub": quantise(tree.theta_ub, q_theta)[0],
-        "velocity_max": min(INT32_MAX, math.floor(2.0 * box / gain * 2.0**q_theta)),
+    est_q = observer["q"] if observer else {}
+    q = Formats(theta=q_theta, z=q_z, rho=q_rho, plane_sum=q_s, domain_sum=q_ds,
+                out=tuple(q_out), map_reduce=q_R, map_lift=q_L, plane_a=q_a, plane_b=q_b,
+                law_K=q_K, law_k=q_k, domain_D=q_D, domain_d=q_d, velocity_gain=q_g,
+                api=API_Q, **cordic["q"], **est_q)
+    tables = FixedTables(
+        map_reduce=tuple(r for r, _ in reduce_q), map_lift=tuple(m for m, _ in lift_q),
+        planes=np.hstack([a_q, b_q[:, None]]),
+        laws=np.concatenate([K_q, k_q[:, :, None]], axis=2),
+        domain=np.hstack([D_q, d_q[:, None]]),
+        accel_lo=tuple(lo_q), accel_hi=tuple(hi_q), velocity_gain=int(g_q),
+        theta_anchor=tuple(int(v) for v in anchor), out_q=tuple(q_out),
+        box=int(quantise(box, q_theta)[0]) if tree.uniform_box() is not None else None,
+        theta_lb=quantise(tree.theta_lb, q_theta)[0],
+        theta_ub=quantise(tree.theta_ub, q_theta)[0],
+        velocity_max=min(INT32_MAX, math.floor(2.0 * box / gain * 2.0**q_theta)),
         **cordic["tables"],
-        "estimator": observer["tables"] if observer else None,
-    }
+        estimator=EstimatorTables(**observer["tables"]) if observer else None)
     report = {
         "api_q": {"theta": q_theta, "position": q_theta, "velocity": q_theta,
                   "reference": q_theta, "z": q_z, "yaw": API_Q, "accel": API_Q,
                   "roll": API_Q, "pitch": API_Q, "thrust": API_Q,
                   **({"disturbance": q_theta} if observer else {})},
-        "q_formats": q,
+        "q_formats": q.as_dict(),
         "shifts": shifts,
         "accumulators": {
             "wide": "host and Cortex-M4: each sum exact in int64 (SMULL/SMLAL), one "
@@ -633,7 +719,7 @@ def plan(tree: SearchTree, spec: Spec, solution: Solution, planes: FloatArray,
             "derivation": "empc_gen/fixed.py (module docstring)",
         },
     }
-    return FixedPlan(q=q, tables=tables, report=report)
+    return FixedPlan(q=q, tables=tables, shifts=shifts, report=report)
 
 
 def estimator_constants(spec: Spec, q_theta: int) -> dict[str, Any] | None:
@@ -677,7 +763,7 @@ def estimator_constants(spec: Spec, q_theta: int) -> dict[str, Any] | None:
                      "d makes the prediction independent of d), so over k steps at most k "
                      "times this, until the plant's measured velocity corrects it",
     }
-    ints["bound"] = [int(v) for v in quantise(observer.bound, q_theta)[0]]
+    ints["bound"] = tuple(int(v) for v in quantise(observer.bound, q_theta)[0])
     return {"q": q, "tables": ints, "bound": bound}
 
 

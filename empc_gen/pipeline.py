@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from empc_gen import fixed
 from empc_gen.emit import (
     install_directory,
     render_files,
@@ -40,8 +41,8 @@ class BuildReport:
     directory : Path
         The installed build directory.
     files : tuple of str
-        The files in it (``<name>.h``, ``<name>.c``, ``<name>_data.c``, ``<name>.empc``,
-        ``report.json``).
+        The files in it (``<name>.h``, ``<name>_internal.h``, ``<name>.c``,
+        ``<name>_data.c``, ``<name>.empc``, ``report.json``).
     report : dict
         The content of ``report.json`` (regions, laws, nodes, depth, table bytes,
         worst-case multiply-adds, the target's sizes and instruction counts under
@@ -83,7 +84,8 @@ def solve_spec(spec: Spec, *, separate: bool = True, reduce: bool = True,
 
 def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: str = "host",
              force: bool = False, separate: bool = True, reduce: bool = True,
-             progress: Progress | None = None) -> BuildReport:
+             progress: Progress | None = None, solution: Solution | None = None,
+             budgets: bool = True) -> BuildReport:
     """Solve a spec and write its C controller into a new directory.
 
     Parameters
@@ -102,6 +104,12 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
         directions (both on by default; the tables are the same either way).
     progress : callable, optional
         Called with one line per stage (solve progress, compiling); silent by default.
+    solution : Solution, optional
+        The explicit solution of this spec's mpQP, when the caller has it (``empc-gen
+        sim`` flies the Python law beside the C); solved here otherwise.
+    budgets : bool
+        Check the spec's ``[codegen]`` budgets (``max_flash_bytes``, ``max_instructions``);
+        ``empc-gen sim`` builds the host controller it flies without them.
 
     Returns
     -------
@@ -118,21 +126,25 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
     say = progress or _quiet
     destination = require_fresh_directory(out_dir, force=force)
     spec = spec_or_path if isinstance(spec_or_path, Spec) else load_spec(spec_or_path)
-    solution = solve_spec(spec, separate=separate, reduce=reduce, progress=say)
+    if solution is None:
+        solution = solve_spec(spec, separate=separate, reduce=reduce, progress=say)
     tree = build_tree(solution, spec)
-    files = render_files(tree, spec, solution)
+    plan = fixed.plan(tree, spec) if spec.codegen.real == "fixed" else None
+    files = render_files(tree, spec, plan)
     info = json.loads(files["report.json"])
     staging = write_directory(files, staging_directory(destination) / "out")
     try:
         say(f"compiling for {target}")
-        built = mcu.target_report(staging, target, spec.mpc.horizon_s / spec.mpc.degree,
-                                  count=spec.codegen.max_instructions is not None
-                                  or target != "host")
-        mcu.check_budgets(built, spec.codegen.max_flash_bytes, spec.codegen.max_instructions,
-                          spec.source)
-        info["target"] = built
-        files["report.json"] = (json.dumps(info, indent=2, sort_keys=True) + "\n").encode()
-        (staging / "report.json").write_bytes(files["report.json"])
+        built = mcu.target_report(staging, target, tree, info, count=target != "host" or (
+            budgets and spec.codegen.max_instructions is not None))
+        if budgets:
+            mcu.check_budgets(built, spec.codegen.max_flash_bytes,
+                              spec.codegen.max_instructions, spec.source)
+        # The figures go into the header's comments and the report; nothing measured changes.
+        files = render_files(tree, spec, plan, measured=built)
+        info = json.loads(files["report.json"])
+        for name in (f"{spec.name}.h", "report.json"):
+            (staging / name).write_bytes(files[name])
     except BaseException:
         shutil.rmtree(staging.parent, ignore_errors=True)
         raise

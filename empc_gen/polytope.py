@@ -15,10 +15,12 @@ outside the hot path.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import itertools
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import daqp
@@ -51,14 +53,40 @@ _DAQP_PROX = 1e-2  # proximal weight of DAQP's LP iterations (any positive value
 OPTIMAL, INFEASIBLE, UNBOUNDED = "optimal", "infeasible", "unbounded"
 
 
-class _LP:
-    """Small dense LPs through one reused HiGHS instance (4x less overhead than linprog).
+@dataclass
+class ProgramTally:
+    """How many small programs (HiGHS LPs, DAQP solves and minrep calls) ran."""
 
-    ``count`` counts the small programs of every instance (and DAQP's), for the solver's
-    statistics.
+    programs: int = 0
+
+
+_TALLY: contextvars.ContextVar[ProgramTally | None] = contextvars.ContextVar(
+    "empc_program_tally", default=None)
+
+
+@contextlib.contextmanager
+def count_programs() -> Iterator[ProgramTally]:
+    """Count the programs run inside the block (in this thread or task only).
+
+    The solver's statistics come from here; the count is local to the block, so
+    concurrent solves (threads, a sweep's workers) do not see each other's programs.
     """
+    tally = ProgramTally()
+    token = _TALLY.set(tally)
+    try:
+        yield tally
+    finally:
+        _TALLY.reset(token)
 
-    count = 0
+
+def _tally(programs: int = 1) -> None:
+    tally = _TALLY.get()
+    if tally is not None:
+        tally.programs += programs
+
+
+class _LP:
+    """Small dense LPs through one reused HiGHS instance (4x less overhead than linprog)."""
 
     def __init__(self, **options: float | int | str) -> None:
         self._highs: highspy.Highs | None = None
@@ -108,7 +136,7 @@ class _LP:
         self.highs.clearModel()
         self.highs.passModel(lp)
         self.highs.run()
-        _LP.count += 1
+        _tally()
         status = self.highs.getModelStatus()
         if status == highspy.HighsModelStatus.kOptimal:
             return OPTIMAL, np.array(self.highs.getSolution().col_value)
@@ -290,7 +318,7 @@ def _daqp(H: FloatArray, f: FloatArray, A: FloatArray, upper: FloatArray, lower:
           sense: NDArray[np.int32], **settings: float) -> tuple[bool, FloatArray | None]:
     """Run DAQP; return (True, x) when optimal, (True, None) when infeasible, else (False, None)."""
     x, _, flag, _ = daqp.solve(H, f, A, upper, lower, sense, **settings)
-    _LP.count += 1
+    _tally()
     if flag == _DAQP_OPTIMAL:
         return True, np.array(x)
     return flag == _DAQP_INFEASIBLE, None
@@ -417,7 +445,7 @@ def facet_rows(E: FloatArray, e: FloatArray, center: FloatArray, radius: float,
     unsure[~duplicate] = daqp.minrep(np.ascontiguousarray(E[~duplicate]),
                                      slack[~duplicate] / unit) == 0
     unsure &= redundant
-    _LP.count += 2
+    _tally(2)
     keep = ~test | ~redundant
     # A row parallel to a kept row needs no test: a tighter one would have made the kept
     # row redundant, so its slack on the kept row's hyperplane is above tol.

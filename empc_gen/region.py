@@ -20,6 +20,18 @@ PRIMAL, DUAL, DOMAIN = 0, 1, 2
 IntArray = NDArray[np.int_]
 
 
+KEY_DIGITS = 9  # laws and planes equal to 1e-9 of their largest coefficient share a key
+
+
+def law_key(law: FloatArray) -> tuple[float, ...]:
+    """Return a key equal for laws ``[K | k]`` equal to about 1e-9 of their largest entry.
+
+    The one rule by which the solver counts distinct laws and the tree merges them.
+    """
+    scale = max(1.0, float(np.abs(law).max()))
+    return tuple(np.round(np.ravel(law) / scale, KEY_DIGITS) + 0.0)
+
+
 @dataclass(frozen=True, eq=False)
 class CriticalRegion:
     """A critical region ``E theta <= e`` (minimal, unit-norm rows) with law ``z = K theta + k``.

@@ -475,7 +475,7 @@ def compute_row(base: Mapping[str, Any], combo: Combination, *, source: str = "<
                            "overlaps": check.overlaps,
                            "check_seconds": time.perf_counter() - start}
         if build:
-            files = render_files(build_tree(solution, spec), spec, solution)
+            files = render_files(build_tree(solution, spec), spec)
             info = json.loads(files["report.json"])
             partial.fields["tree"] = TreeReport(
                 nodes=int(info["nodes"]), depth=int(info["depth"]),

@@ -25,6 +25,7 @@ A block's output in the paper's coordinates is ``out = K rho + k + lift theta_b`
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import struct
 import zlib
@@ -42,7 +43,7 @@ from empc_gen.errors import TreeError
 from empc_gen.explicit import Solution
 from empc_gen.formulate import N_KNOWN, acceleration_rows
 from empc_gen.polytope import OPTIMAL, UNBOUNDED, chebyshev_ball, maximise
-from empc_gen.region import DOMAIN
+from empc_gen.region import DOMAIN, KEY_DIGITS, law_key
 from empc_gen.spec import N_AXES, Spec
 
 IntArray = NDArray[np.int64]
@@ -56,8 +57,24 @@ STATUS_DOMAIN = STATUS_CODES["ERR_DOMAIN"]
 STATUS_UNAVAILABLE = STATUS_CODES["ERR_UNAVAILABLE"]
 STATUS_ARGUMENT = STATUS_CODES["ERR_ARGUMENT"]  # <name>_reference_window (floating builds)
 MAX_DEPTH = 64
-_KEY_DIGITS = 9
 _SIDE_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class Cell:
+    """One critical region behind a table: ``E rho <= e`` with its law in the table's rows.
+
+    Reduced coordinates (the table's rho); ``law`` is ``[K | k]`` of the region before the
+    laws were deduplicated and saturated regions relabelled, so it is the exact optimiser
+    on the cell. `empc_gen.fixed.plan` bounds a wrong leaf's error with them.
+    """
+
+    E: FloatArray
+    e: FloatArray
+    law: FloatArray
+
+
+Step = tuple[int, bool]  # (plane index, True on the side a . rho > b)
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +94,9 @@ class Table:
         ``[K | k]`` of each distinct law.
     depth : int
         Number of plane tests on the longest path.
+    cells : tuple of Cell
+        The critical regions the leaves cover, as `build_tree` made the table; empty in a
+        table read from a ``.empc`` file, which stores only what the C evaluates.
     """
 
     planes: FloatArray
@@ -84,6 +104,7 @@ class Table:
     node_next: IntArray
     laws: FloatArray
     depth: int
+    cells: tuple[Cell, ...] = ()
 
     @property
     def n_rho(self) -> int:
@@ -95,13 +116,41 @@ class Table:
         """Number of outputs of each law."""
         return int(self.laws.shape[1])
 
-    def leaf(self, rho: FloatArray) -> int:
-        """Return the law index at rho (the C walk, line for line)."""
-        node = 0
+    def walk(self, rho: FloatArray) -> tuple[int, int]:
+        """Return (law index, plane tests) at rho: the C walk, line for line.
+
+        At an inner node the test ``a . rho > b`` picks the right child; ties go left.
+        """
+        node, tests = 0, 0
         while self.node_plane[node] >= 0:
             plane = self.planes[self.node_plane[node]]
             node = int(self.node_next[node]) + int(plane[:-1] @ rho > plane[-1])
-        return int(self.node_next[node])
+            tests += 1
+        return int(self.node_next[node]), tests
+
+    def leaf(self, rho: FloatArray) -> int:
+        """Return the law index at rho (`walk`)."""
+        return self.walk(rho)[0]
+
+    def paths(self) -> list[tuple[tuple[Step, ...], int]]:
+        """Return every root-to-leaf path as (steps, law index), left subtrees first.
+
+        A step is (plane, right): ``right`` is the side ``a . rho > b`` (the C's
+        ``node_right``); the path's cell is ``a . rho <= b`` on the left steps and
+        ``a . rho >= b`` on the right ones.
+        """
+        paths: list[tuple[tuple[Step, ...], int]] = []
+        stack: list[tuple[int, tuple[Step, ...]]] = [(0, ())]
+        while stack:
+            node, path = stack.pop()
+            plane = int(self.node_plane[node])
+            if plane < 0:
+                paths.append((path, int(self.node_next[node])))
+                continue
+            left = int(self.node_next[node])
+            stack.append((left + 1, (*path, (plane, True))))
+            stack.append((left, (*path, (plane, False))))
+        return paths
 
 
 @dataclass(frozen=True, eq=False)
@@ -260,18 +309,12 @@ class SearchTree:
         return status, out[self.move]
 
 
-def _law_key(law: FloatArray) -> tuple[float, ...]:
-    """Key equal for laws equal to about 1e-9 of their largest coefficient."""
-    scale = max(1.0, float(np.abs(law).max()))
-    return tuple(np.round(law.ravel() / scale, _KEY_DIGITS) + 0.0)
-
-
 def _plane_key(a: FloatArray, b: float) -> tuple[tuple[float, ...], FloatArray, float]:
     """Canonical orientation (first non-zero component positive) and a rounded key."""
     lead = a[np.flatnonzero(np.abs(a) > 1e-12)[0]]
     if lead < 0:
         a, b = -a, -b
-    key = (*(np.round(a, _KEY_DIGITS) + 0.0), float(f"{b:.{_KEY_DIGITS}e}") + 0.0)
+    key = (*(np.round(a, KEY_DIGITS) + 0.0), float(f"{b:.{KEY_DIGITS}e}") + 0.0)
     return key, a, b
 
 
@@ -339,19 +382,10 @@ def _block_laws(solution: Solution, spec: Spec) -> Iterator[
         Wz_b, Wt_b = W_z[np.ix_(rows, z_idx)], W_t[np.ix_(rows, th_idx)]
         regions = solution.solutions[block.problem].regions
         laws = [np.hstack([Wz_b @ r.K, (Wz_b @ r.k)[:, None]]) for r in regions]
-        key = (block.problem, _law_key(np.vstack(laws)) if laws else ())
+        key = (block.problem, law_key(np.vstack(laws)) if laws else ())
         if key not in keys:
             keys.append(key)
         yield block, keys.index(key), rows, laws, Wz_b @ block.lift + Wt_b
-
-
-def table_regions(solution: Solution, spec: Spec) -> list[tuple[Any, list[FloatArray]]]:
-    """Return, per table of `build_tree`, its regions and their laws in the table's rows."""
-    out: list[tuple[Any, list[FloatArray]]] = []
-    for block, table_index, _, laws, _ in _block_laws(solution, spec):
-        if table_index == len(out):
-            out.append((solution.solutions[block.problem].regions, laws))
-    return out
 
 
 def build_tree(solution: Solution, spec: Spec) -> SearchTree:
@@ -381,7 +415,9 @@ def build_tree(solution: Solution, spec: Spec) -> SearchTree:
     for block, table_index, rows, laws, lift in _block_laws(solution, spec):
         if table_index == len(tables):
             regions = solution.solutions[block.problem].regions
-            tables.append(_build_table(regions, laws, lo[rows], hi[rows]))
+            table = _build_table(regions, laws, lo[rows], hi[rows])
+            tables.append(dataclasses.replace(table, cells=tuple(
+                Cell(E=r.E, e=r.e, law=law) for r, law in zip(regions, laws, strict=True))))
         blocks.append(BlockMap(theta_index=np.array(block.theta_index), out_index=np.array(rows),
                                to_reduced=np.array(block.to_reduced), lift=lift,
                                table=table_index))
@@ -428,12 +464,12 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray,
     # Distinct laws numbered in the order of their keys (not of the regions).
     by_key: dict[tuple[float, ...], FloatArray] = {}
     for law in laws:  # of laws equal to rounding, the lexicographically smallest
-        key = _law_key(law)
+        key = law_key(law)
         if key not in by_key or tuple(law.ravel()) < tuple(by_key[key].ravel()):
             by_key[key] = law
     keys = {key: index for index, key in enumerate(sorted(by_key))}
     unique: list[FloatArray] = [by_key[key] for key in sorted(by_key)]
-    labels = [keys[_law_key(law)] for law in laws]
+    labels = [keys[law_key(law)] for law in laws]
     with_vertices = all(r.vertices is not None for r in regions)
     vertices = [np.asarray(r.vertices) for r in regions] if with_vertices else []
     if np.all(np.isfinite(lo)):

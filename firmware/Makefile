@@ -6,24 +6,26 @@
 # main.c calls empc_step: the spec's name must be "empc".
 
 EMPC_GEN ?= ../.venv/bin/empc-gen
+PYTHON ?= $(dir $(EMPC_GEN))python
 SPEC_M4F ?= ../examples/paper.toml
 SPEC_M0PLUS ?= ../examples/paper_fixed.toml
 CPU_HZ ?= 16000000
 
-CC := arm-none-eabi-gcc
+# Compiler and flags from empc_gen.toolchain, the one place that states them (the same
+# flags empc-gen uses to size and count the controller for --target).
+TOOLCHAIN = $(PYTHON) -m empc_gen.toolchain
+TARGET_m4f := cortex-m4f
+TARGET_m0plus := cortex-m0plus
+CC = $(shell $(TOOLCHAIN) cc cortex-m4f)
 SIZE := arm-none-eabi-size
-CFLAGS := -std=c99 -O2 -Wall -Wextra -Werror -pedantic -ffunction-sections -fdata-sections \
-          -DCPU_HZ=$(CPU_HZ)u
-LDFLAGS := --specs=nano.specs -nostartfiles -Wl,--gc-sections -L.
-LDLIBS := -Wl,--start-group -lm -lc -lgcc -Wl,--end-group
-
-ARCH_m4f := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16
-ARCH_m0plus := -mcpu=cortex-m0plus -mthumb -mfloat-abi=soft
+CFLAGS = $(shell $(TOOLCHAIN) cflags $(TARGET_$@)) -DCPU_HZ=$(CPU_HZ)u
+LDFLAGS = $(shell $(TOOLCHAIN) ldflags $(TARGET_$@)) -L.
+LDLIBS = $(shell $(TOOLCHAIN) ldlibs $(TARGET_$@))
 SPEC_m4f = $(SPEC_M4F)
 SPEC_m0plus = $(SPEC_M0PLUS)
 
 OUT = build/$@
-COMPILE = $(CC) $(ARCH_$@) $(CFLAGS) -I$(OUT)/controller -c
+COMPILE = $(CC) $(CFLAGS) -I$(OUT)/controller -c
 
 .PHONY: all m4f m0plus clean
 all: m4f m0plus
@@ -34,7 +36,7 @@ m4f m0plus:
 	$(COMPILE) $(OUT)/controller/empc.c -o $(OUT)/empc.o
 	$(COMPILE) $(OUT)/controller/empc_data.c -o $(OUT)/empc_data.o
 	$(COMPILE) main.c -o $(OUT)/main.o
-	$(CC) $(ARCH_$@) $(LDFLAGS) -T $@.ld -Wl,-Map=$(OUT)/firmware.map \
+	$(CC) $(LDFLAGS) -T $@.ld -Wl,-Map=$(OUT)/firmware.map \
 	    $(OUT)/main.o $(OUT)/empc.o $(OUT)/empc_data.o $(LDLIBS) -o $(OUT)/firmware.elf
 	$(SIZE) $(OUT)/empc.o $(OUT)/empc_data.o $(OUT)/firmware.elf
 

@@ -1,8 +1,11 @@
-"""Shared fixtures: the paper's spec and two specs that differ from it in every respect."""
+"""Shared fixtures: the paper's spec, two specs that differ from it in every respect, and
+one solve per distinct mpQP for the whole session (`solved`)."""
 
 from __future__ import annotations
 
 import copy
+import dataclasses
+import hashlib
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -11,7 +14,8 @@ import daqp
 import numpy as np
 import pytest
 
-from empc_gen.formulate import MPQP
+from empc_gen.explicit import Solution, solve
+from empc_gen.formulate import MPQP, formulate
 from empc_gen.spec import Spec, parse_spec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -90,3 +94,25 @@ def daqp_solve(mpqp: MPQP, theta: np.ndarray) -> np.ndarray:
                                np.zeros(m, dtype=np.intc))
     assert flag == 1
     return np.asarray(x)
+
+
+_SOLUTIONS: dict[bytes, Solution] = {}
+
+
+def solved(spec: Spec) -> Solution:
+    """Return ``solve(formulate(spec))``, solved once per session per distinct mpQP.
+
+    The key is the mpQP's matrices, bounds and names, so specs that differ only in
+    [codegen], name or source share one solve. A `Solution` is frozen; tests must not
+    write into its arrays.
+    """
+    mpqp = formulate(spec)
+    key = hashlib.sha256()
+    for item in dataclasses.astuple(mpqp):
+        key.update(np.ascontiguousarray(item).tobytes() if isinstance(item, np.ndarray)
+                   else repr(item).encode())
+        key.update(b"|")
+    digest = key.digest()
+    if digest not in _SOLUTIONS:
+        _SOLUTIONS[digest] = solve(mpqp)
+    return _SOLUTIONS[digest]

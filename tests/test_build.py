@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO, VARIANT_SPECS, daqp_solve, variant
+from conftest import REPO, VARIANT_SPECS, daqp_solve, solved, variant
 from empc_gen.bezier import bernstein_gram
 from empc_gen.build import load
 from empc_gen.emit import render_files, write_directory
-from empc_gen.explicit import Solution, solve
-from empc_gen.formulate import formulate, theta_from
+from empc_gen.explicit import Solution
+from empc_gen.formulate import theta_from
 from empc_gen.reference import Trajectory, horizon_points
 from empc_gen.spec import Spec
 from empc_gen.tree import SearchTree, build_tree
@@ -24,7 +24,7 @@ SPECS = {"paper": {}, **VARIANT_SPECS}
 
 
 def make(tmp_path: Path, spec: Spec) -> tuple[Solution, SearchTree, Path]:
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     tree = build_tree(solution, spec)
     tmp_path.mkdir(parents=True, exist_ok=True)
     return solution, tree, write_directory(render_files(tree, spec), tmp_path / spec.name)

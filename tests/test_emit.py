@@ -13,22 +13,39 @@ from typing import Any
 import numpy as np
 import pytest
 
-from conftest import REPO, variant
+from conftest import REPO, solved, variant
 from empc_gen.emit import c_real, render_files, write_directory
 from empc_gen.errors import BuildError
-from empc_gen.explicit import solve
-from empc_gen.formulate import formulate
+from empc_gen.toolchain import STRICT_CFLAGS, header_declarations
 from empc_gen.tree import build_tree
 
-STRICT = ["-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+STRICT = list(STRICT_CFLAGS)
 COMPILERS = [c for c in ("gcc", "clang") if shutil.which(c)]
 
 
 def build_dir(tmp_path: Path, name: str = "empc", **codegen: str) -> Path:
     spec = variant(codegen=codegen, name=name)
     tmp_path.mkdir(parents=True, exist_ok=True)
-    files = render_files(build_tree(solve(formulate(spec)), spec), spec)
+    files = render_files(build_tree(solved(spec), spec), spec)
     return write_directory(files, tmp_path / name)
+
+
+@pytest.mark.parametrize("real", ["float32", "fixed"])
+def test_public_header_declares_the_api_and_nothing_internal(tmp_path: Path, real: str) -> None:
+    """The issue's API, no more: the tables and tree encoding live in empc_internal.h."""
+    out = build_dir(tmp_path, real=real)
+    names = set(re.findall(r"\bempc_\w+", header_declarations(out / "empc.h")))
+    api = {"empc_real_t", "empc_store_t", "empc_command_t", "empc_state_t", "empc_solve",
+           "empc_init", "empc_step"}
+    window = {"empc_segment_t", "empc_reference_window"}   # floating-point builds only
+    assert names == (api if real == "fixed" else api | window)
+    public = (out / "empc.h").read_text()
+    internal = (out / "empc_internal.h").read_text()
+    for symbol in ("empc_tables_t", "EMPC_IS_LEAF", "EMPC_N_NODES", "extern const"):
+        assert symbol not in public and symbol in internal
+    assert '#include "empc.h"' in internal
+    for source in ("empc.c", "empc_data.c"):
+        assert '#include "empc_internal.h"' in (out / source).read_text()
 
 
 @pytest.mark.parametrize("compiler", COMPILERS)
@@ -38,7 +55,7 @@ def test_compiles_strictly_with_only_read_only_data(tmp_path: Path, compiler: st
                                                     outputs: str) -> None:
     out = build_dir(tmp_path, real=real, outputs=outputs)
     assert sorted(p.name for p in out.iterdir()) == [
-        "empc.c", "empc.empc", "empc.h", "empc_data.c", "report.json"]
+        "empc.c", "empc.empc", "empc.h", "empc_data.c", "empc_internal.h", "report.json"]
     for source in ("empc.c", "empc_data.c"):
         obj = out / source.replace(".c", ".o")
         subprocess.run([compiler, *STRICT, "-c", str(out / source), "-o", str(obj)],
@@ -133,11 +150,15 @@ def test_output_directory_is_never_clobbered_or_half_written(tmp_path: Path) -> 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
-def test_fixed_point_needs_the_solution_for_its_bound(tmp_path: Path) -> None:
+def test_fixed_point_plan_refuses_a_tree_without_its_regions(tmp_path: Path) -> None:
+    """A tree read back from its .empc file has no cells: the error bound needs them."""
+    from empc_gen.tree import dumps, loads
+
     spec = variant(codegen={"real": "fixed"})
-    tree = build_tree(solve(formulate(spec)), spec)
-    with pytest.raises(BuildError, match="fixed-point build needs the solution"):
-        render_files(tree, spec)
+    tree = build_tree(solved(spec), spec)
+    assert all(t.cells for t in tree.tables)
+    with pytest.raises(BuildError, match="tree as build_tree made it"):
+        render_files(loads(dumps(tree)), spec)
 
 
 # --- the compile matrix: every kind of build, two compilers, two standards, strict ------
@@ -173,8 +194,8 @@ def matrix_builds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         path = root / f"{key}.toml"
         path.write_text(dump_toml(data))
         spec = load_spec(path)
-        solution = solve(formulate(spec))
-        out[key] = write_directory(render_files(build_tree(solution, spec), spec, solution),
+        solution = solved(spec)
+        out[key] = write_directory(render_files(build_tree(solution, spec), spec),
                                    root / key)
     return out
 

@@ -12,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO, VARIANT_SPECS, variant
+from conftest import REPO, VARIANT_SPECS, solved, variant
 from empc_gen.build import Controller, load
 from empc_gen.emit import render_files, write_directory
-from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
+from empc_gen.toolchain import STRICT_CFLAGS
 from empc_gen.tree import SearchTree, build_tree
 from empc_gen.verify import realistic_thetas, uniform_thetas
 
@@ -27,10 +27,10 @@ CASES = [("paper", "full"), ("paper", "first_move"), ("n3_m4", "full")]
 def build(directory: Path, spec_name: str, outputs: str) -> tuple[SearchTree, Path]:
     mpc = VARIANT_SPECS.get(spec_name, {})
     spec = variant(codegen={"real": "fixed", "outputs": outputs}, **mpc)
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     tree = build_tree(solution, spec)
     directory.mkdir(parents=True, exist_ok=True)
-    return tree, write_directory(render_files(tree, spec, solution), directory / "ctl")
+    return tree, write_directory(render_files(tree, spec), directory / "ctl")
 
 
 @pytest.fixture(scope="module", params=CASES, ids=lambda c: f"{c[0]}-{c[1]}")
@@ -112,17 +112,18 @@ def test_walk_terms_cover_the_exact_worst_case(tmp_path: Path, kind: str) -> Non
     one (K_r + g) x + k_r. Not the vertex enumeration and Lipschitz split of the bound.
     """
     from empc_gen.polytope import LP, OPTIMAL
-    from empc_gen.tree import table_regions
 
     spec = variant(codegen={"real": "fixed", "outputs": "first_move"})
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     tree = build_tree(solution, spec)
-    files = render_files(tree, spec, solution)
+    files = render_files(tree, spec)
     terms = json.loads(files["report.json"])["error_bound"][kind]["terms"]
     claim = terms["lipschitz"][0] * np.linalg.norm(terms["rho_m"]) + terms["wrong_leaf"][0]
     e_rho, eps = np.array(terms["rho_m"]), np.array(terms["plane_test"])
     (table,) = tree.tables
-    regions, laws = table_regions(solution, spec)[0]
+    (problem,) = solution.solutions                # the paper's axes: one block problem
+    regions, laws = problem.regions, [cell.law for cell in table.cells]
+    assert [c.E.tolist() for c in table.cells] == [r.E.tolist() for r in regions]
     block = tree.blocks[0]
     g = np.linalg.lstsq(block.to_reduced.T, block.lift[0], rcond=None)[0]
     lo, hi = float(tree.accel_lo[0]), float(tree.accel_hi[0])
@@ -212,9 +213,8 @@ def test_narrow_product_equals_exact_rounding(built, tmp_path: Path) -> None:
               2**31 - 1) for s in (1, 16, 31, 32, 33, 62)]
     cases = [(c, v, s) for c, v, s in cases if abs((c * v + 2**(s - 1)) >> s) < 2**31]
     exe = tmp_path / "mul"
-    subprocess.run([shutil.which("cc") or "cc", "-std=c99", "-O2", "-Wall", "-Wextra",
-                    "-Werror", "-DEMPC_WIDE=0", "-I", str(out),
-                    str(REPO / "tests" / "c" / "mul_check.c"), str(out / "empc_data.c"),
+    subprocess.run([shutil.which("cc") or "cc", *STRICT_CFLAGS, "-DEMPC_WIDE=0", "-I",
+                    str(out), str(REPO / "tests" / "c" / "mul_check.c"), str(out / "empc_data.c"),
                     "-o", str(exe)], check=True)
     stdin = "".join(f"{c} {v} {s}\n" for c, v, s in cases)
     got = subprocess.run([str(exe)], input=stdin, capture_output=True, text=True,
@@ -228,8 +228,8 @@ def test_integer_only_objects(built, tmp_path: Path) -> None:
     _, _, out = built
     for flags in ([], NARROW):
         obj = tmp_path / "empc.o"
-        subprocess.run(["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic",
-                        *flags, "-c", str(out / "empc.c"), "-o", str(obj)], check=True)
+        subprocess.run(["cc", *STRICT_CFLAGS, *flags, "-c", str(out / "empc.c"), "-o", str(obj)],
+                       check=True)
         undefined = subprocess.run(["nm", "-u", str(obj)], capture_output=True, text=True,
                                    check=True).stdout.split()
         assert [s for s in undefined if s != "U"] == ["empc_tables"]

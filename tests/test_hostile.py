@@ -13,13 +13,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import REPO, dump_toml, paper_dict, variant
+from conftest import REPO, dump_toml, paper_dict, solved, variant
 from empc_gen.build import load
 from empc_gen.cli import main
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import SpecError, TreeError
-from empc_gen.explicit import solve
-from empc_gen.formulate import formulate
 from empc_gen.spec import parse_spec
 from empc_gen.tree import build_tree, dumps, loads
 
@@ -74,7 +72,7 @@ def test_cli_refuses_bad_specs_in_one_line(tmp_path: Path, capsys: pytest.Captur
 @pytest.fixture(scope="module")
 def paper_tree():
     spec = variant()
-    return spec, build_tree(solve(formulate(spec)), spec)
+    return spec, build_tree(solved(spec), spec)
 
 
 @settings(max_examples=300, deadline=None)
@@ -126,10 +124,10 @@ def test_any_theta_gets_a_status_and_a_finite_output(compiled_paper, theta: list
 
 def _build(tmp: Path, **codegen: str) -> Path:
     spec = variant(codegen=codegen)
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     tree = build_tree(solution, spec)
     tmp.mkdir(parents=True, exist_ok=True)
-    return write_directory(render_files(tree, spec, solution), tmp / "c")
+    return write_directory(render_files(tree, spec), tmp / "c")
 
 
 BUILDS = [{"real": "float32"}, {"real": "float64"}, {"outputs": "first_move"},
@@ -147,7 +145,7 @@ def test_libfuzzer_under_asan_and_ubsan(tmp_path: Path, codegen: dict[str, str])
     fixed = codegen.get("real") == "fixed"
     for variant_flags in ([[], ["-DEMPC_WIDE=0"]] if fixed else [[]]):  # int64 / int32 sums
         subprocess.run(["clang", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
-                        "-fno-sanitize-recover=all", '-DCTL_HEADER="empc.h"',
+                        "-fno-sanitize-recover=all", '-DCTL_HEADER="empc_internal.h"',
                         "-DCTL_PREFIX=empc_", "-DCTL_TABLES=empc_tables", "-DCTL_N_THETA=12",
                         "-DCTL_N_Z=6", *(FIXED_FLAGS if fixed else []), *variant_flags,
                         "-I", str(out), str(REPO / "tests" / "c" / "fuzz_controller.c"),

@@ -13,20 +13,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_TOML, REPO, paper_dict
+from conftest import PAPER_TOML, REPO, paper_dict, solved
 from empc_gen import mcu
 from empc_gen.build import Command, Controller, load
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import BuildError
-from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
 from empc_gen.spec import Spec, parse_spec
-from empc_gen.templating import render
 from empc_gen.tree import build_tree
 from empc_gen.tree import load as load_tree
 from empc_gen.verify import realistic_thetas, uniform_thetas
 
-pytest.importorskip("unicorn")
+unicorn = pytest.importorskip("unicorn")
 pytestmark = pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
                                 reason="arm-none-eabi-gcc is not installed")
 ARM_TARGETS = ["cortex-m4f", "cortex-m0plus"]
@@ -35,7 +33,7 @@ ARM_TARGETS = ["cortex-m4f", "cortex-m0plus"]
 @pytest.fixture(scope="module")
 def paper(tmp_path_factory: pytest.TempPathFactory) -> tuple[Spec, Path, Controller]:
     spec = parse_spec(paper_dict(), source=str(PAPER_TOML))
-    tree = build_tree(solve(formulate(spec)), spec)
+    tree = build_tree(solved(spec), spec)
     out = write_directory(render_files(tree, spec), tmp_path_factory.mktemp("mcu") / "ctl")
     return spec, out, load(out)
 
@@ -45,6 +43,13 @@ def emulator(request: pytest.FixtureRequest, paper, tmp_path_factory: pytest.Tem
              ) -> mcu.Emulator:
     _, out, _ = paper
     return mcu.Emulator(out, request.param, workdir=tmp_path_factory.mktemp(request.param))
+
+
+def deepest_of(out: Path, **options: int) -> np.ndarray:
+    """`mcu.deepest_thetas` of a build directory's tree (its real type from the report)."""
+    real = mcu.read_report(out)["real"]
+    return mcu.deepest_thetas(load_tree(out / "empc.empc"), float32=real == "float32",
+                              **options)
 
 
 def command_vector(command: Command) -> np.ndarray:
@@ -96,7 +101,7 @@ def test_emulated_outputs_equal_the_host_build(paper, emulator: mcu.Emulator) ->
     spec, out, ctl = paper
     rng = np.random.default_rng(7)
     mpqp = formulate(spec)
-    deepest = mcu.deepest_thetas(out, limit=2)
+    deepest = deepest_of(out, limit=2)
     thetas = np.vstack([realistic_thetas(spec, mpqp, 14, rng), uniform_thetas(mpqp, 4, rng),
                         deepest])
     gain = spec.mpc.horizon_s / spec.mpc.degree
@@ -131,15 +136,15 @@ def test_fixed_point_build_needs_no_float_and_matches_the_host(tmp_path: Path) -
     data = paper_dict()
     data["codegen"]["real"] = "fixed"
     spec = parse_spec(data, source=str(source))
-    solution = solve(formulate(spec))
-    out = write_directory(render_files(build_tree(solution, spec), spec, solution),
+    solution = solved(spec)
+    out = write_directory(render_files(build_tree(solution, spec), spec),
                           tmp_path / "fixed")
     ctl = load(out)
     bound = ctl.report["error_bound"]  # the C arithmetic's bounds against the exact law
     gain = spec.mpc.horizon_s / spec.mpc.degree
     rng = np.random.default_rng(11)
     thetas = np.vstack([realistic_thetas(spec, formulate(spec), 8, rng),
-                        mcu.deepest_thetas(out, limit=2)])
+                        deepest_of(out, limit=2)])
     for name in ARM_TARGETS:
         objects = mcu.compile_objects(out, name, tmp_path / name)
         assert not mcu.soft_float_helpers(mcu.undefined_symbols(objects, name))
@@ -164,7 +169,7 @@ def test_fixed_point_build_needs_no_float_and_matches_the_host(tmp_path: Path) -
 def test_deepest_thetas_take_the_longest_walks(paper, emulator: mcu.Emulator) -> None:
     spec, out, _ = paper
     tree = load_tree(out / "empc.empc")
-    deepest = mcu.deepest_thetas(out)
+    deepest = deepest_of(out)
     depths = [tree.tables[b.table].depth for b in tree.blocks]
     for theta in deepest:
         assert tree.in_domain(theta)
@@ -197,8 +202,7 @@ it_test:
 def test_it_block_with_a_failing_condition_is_counted_whole(tmp_path: Path) -> None:
     target = mcu.TARGETS["cortex-m4f"]
     (tmp_path / "it.s").write_text(IT_SOURCE)
-    (tmp_path / "emu.ld").write_text(render("mcu_emu.ld.j2", flash_kb=mcu.FLASH_KB,
-                                            ram_kb=mcu.RAM_KB))
+    mcu.linker_script(tmp_path / "emu.ld", entry="it_test", driver="*(.text.none)")
     elf = tmp_path / "it.elf"
     subprocess.run([target.cc, *target.arch_flags, "-nostdlib", "-e", "it_test", "-T",
                     str(tmp_path / "emu.ld"), str(tmp_path / "it.s"), "-o", str(elf)],
@@ -213,6 +217,7 @@ def test_it_block_with_a_failing_condition_is_counted_whole(tmp_path: Path) -> N
         assert machine.call("it_test", registers={"R0": r0}) == static
         assert machine.register("R0") == result
         assert machine.call("it_test", registers={"R0": r0}, correct_it=False) == static - 2
+        assert machine.call("it_test", registers={"R0": r0}, by_block=True) == static
 
 
 def test_it_block_lengths() -> None:
@@ -242,7 +247,6 @@ def test_missing_toolchain_is_one_line(paper, tmp_path: Path) -> None:
 
 def boot(elf: Path, cpu: int) -> dict[str, object]:
     """Run a firmware ELF from its reset vector to idle, deliver one tick, report."""
-    unicorn = mcu._unicorn()
     arm = unicorn.arm_const
     symbols = mcu.elf_symbols(elf, "cortex-m4f")
     image = subprocess.run(["arm-none-eabi-objcopy", "-O", "binary", str(elf), "/dev/stdout"],
@@ -286,7 +290,7 @@ def test_firmware_builds_boots_and_steps_on_a_tick(paper, tmp_path: Path) -> Non
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count("firmware.elf") >= 4  # linked and sized, per target
-    arm = mcu._unicorn().arm_const
+    arm = unicorn.arm_const
     for name, cpu in (("m4f", arm.UC_CPU_ARM_CORTEX_M4), ("m0plus", arm.UC_CPU_ARM_CORTEX_M0)):
         seen = boot(firmware / "build" / name / "firmware.elf", cpu)
         vectors, symbols = seen["vectors"], seen["symbols"]
@@ -332,13 +336,13 @@ def test_offset_free_step_on_the_core_at_the_deepest_walks(tmp_path: Path) -> No
 
     data = tomllib.loads((REPO / "examples" / "paper_offset_free.toml").read_text())
     spec = parse_spec(data, "offset_free")
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     tree = build_tree(solution, spec)
-    out = write_directory(render_files(tree, spec, solution), tmp_path / "of")
+    out = write_directory(render_files(tree, spec), tmp_path / "of")
     emulator = mcu.Emulator(out, "cortex-m4f")
     assert emulator.n_disturbance == 2
     gain = spec.mpc.horizon_s / spec.mpc.degree
-    thetas = mcu.deepest_thetas(out, limit=4)
+    thetas = deepest_of(out, limit=4)
     assert np.any(np.abs(np.asarray(thetas)[:, -2:]) > 0.1)      # the walks use d
     for theta in thetas:
         call = mcu.StepInput.from_theta(theta, gain, 0.4, n_disturbance=2)

@@ -35,7 +35,9 @@ def test_wheel_install_finds_templates(tmp_path: Path) -> None:
         "from importlib import resources\n"
         "print(empc_gen.__file__)\n"
         "print(resources.files('empc_gen.templates'))\n"
-        f"raise SystemExit(cli.main(['info', {str(PAPER_TOML)!r}]))\n"
+        f"assert cli.main(['info', {str(PAPER_TOML)!r}]) == 0\n"
+        # a whole build: every stage's module and template (the target report too)
+        f"raise SystemExit(cli.main(['build', {str(PAPER_TOML)!r}, '-o', 'out']))\n"
     )
     env = {**os.environ, "PYTHONPATH": str(site)}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -45,3 +47,5 @@ def test_wheel_install_finds_templates(tmp_path: Path) -> None:
     assert module_file.startswith(str(site))
     assert templates_dir.startswith(str(site))
     assert any("theta in R^12" in line for line in rest)
+    assert {p.name for p in (tmp_path / "out").iterdir()} >= {"empc.h", "empc_internal.h",
+                                                             "empc.c", "report.json"}

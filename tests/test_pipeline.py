@@ -67,3 +67,26 @@ def test_stack_bytes_follow_the_call_graph(tmp_path: Path) -> None:
     assert frames["empc_step"] <= step["bytes"] <= sum(frames.values())
     assert step["bytes"] > frames["empc_step"]          # it calls the evaluator
     assert "asinf" in step["plus_library"] and stack["functions"]["init"]["bytes"] <= 16
+
+
+def test_header_states_what_was_measured_and_nothing_else_changes(tmp_path: Path) -> None:
+    """The header's cost lines are report.json's figures; the C files and the rest of the
+    header are those of a render without measurement."""
+    import re
+
+    from empc_gen.emit import render_files
+
+    report = empc_gen.generate(PAPER_TOML, tmp_path / "b")
+    plain = render_files(report.tree, report.spec)
+    header = (tmp_path / "b" / "empc.h").read_text()
+    for name in ("empc.c", "empc_data.c", "empc_internal.h", "empc.empc"):
+        assert (tmp_path / "b" / name).read_bytes() == plain[name]
+    cost = re.search(r"/\* ---- cost -+ \*/\n(.*?\*/\n)", header, flags=re.S)
+    assert cost is not None
+    unmeasured = plain["empc.h"].decode()
+    assert header.replace(cost.group(1), "") == re.sub(
+        r"(/\* ---- cost -+ \*/\n).*?\*/\n", r"\1", unmeasured, flags=re.S)
+    frames = report.target["stack_bytes"]["functions"]
+    stated = dict(re.findall(r"(\w+) (\d+)", re.search(r"stack, bytes: (.*)", header)[1]))
+    assert {k: int(v) for k, v in stated.items()} == {k: v["bytes"] for k, v in frames.items()}
+    assert "Not measured" in unmeasured and "stack, bytes" not in unmeasured

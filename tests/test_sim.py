@@ -9,13 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_TOML, dump_toml, paper_dict
+from conftest import PAPER_TOML, dump_toml, paper_dict, solved
 from empc_gen.build import load
 from empc_gen.cli import main
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import SpecError
-from empc_gen.explicit import solve
-from empc_gen.formulate import formulate
 from empc_gen.sim.flight import flatness, fly, metrics
 from empc_gen.sim.quadrotor import E3, Airframe, Quadrotor, rotation
 from empc_gen.sim.scenario import Scenario, load_scenario, parse_scenario
@@ -28,7 +26,7 @@ from empc_gen.tree import build_tree
 @pytest.fixture(scope="module")
 def paper_flight(tmp_path_factory: pytest.TempPathFactory):
     spec, scenario = load_spec(PAPER_TOML), load_scenario(PAPER_TOML)
-    tree = build_tree(solve(formulate(spec)), spec)
+    tree = build_tree(solved(spec), spec)
     out = write_directory(render_files(tree, spec), tmp_path_factory.mktemp("c") / "c")
     controller = load(out)
     log = fly(spec, scenario, controller, tree)
@@ -90,7 +88,7 @@ def test_short_flight_with_a_float64_controller(tmp_path: Path) -> None:
     from empc_gen.spec import parse_spec
 
     spec, scenario = parse_spec(data), parse_scenario(data)
-    tree = build_tree(solve(formulate(spec)), spec)
+    tree = build_tree(solved(spec), spec)
     controller = load(write_directory(render_files(tree, spec), tmp_path / "c"))
     log = fly(spec, scenario, controller, tree, duration_s=4.0)
     assert np.all(log.array("c_python_accel_diff") <= 1e-9)
@@ -105,9 +103,9 @@ def test_fixed_point_flight_matches_the_float32_one(paper_flight, tmp_path: Path
     data = copy.deepcopy(paper_dict())
     data["codegen"].update(real="fixed", outputs="first_move")
     spec = parse_spec(data)
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     tree = build_tree(solution, spec)
-    controller = load(write_directory(render_files(tree, spec, solution), tmp_path / "c"))
+    controller = load(write_directory(render_files(tree, spec), tmp_path / "c"))
     log = fly(spec, scenario, controller, tree)   # raises if C and law differ beyond the bound
     bound = controller.report["error_bound"]["wide"]["step_first_move_mps2"]
     assert np.all(log.array("c_python_accel_diff") <= bound)
@@ -147,6 +145,14 @@ def test_sim_cli_writes_the_report(tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["sim", str(no_scenario), "-o", str(tmp_path / "r")]) == 2
     assert "[scenario]" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+    # A flash budget is the firmware build's business: sim flies the host build anyway.
+    data = paper_dict()
+    data["codegen"]["max_flash_bytes"] = 100
+    budget = tmp_path / "budget.toml"
+    budget.write_text(dump_toml(data))
+    assert main(["build", str(budget), "-o", str(tmp_path / "b")]) == 2
+    assert "max_flash_bytes = 100 exceeded" in capsys.readouterr().err
+    assert main(["sim", str(budget), "-o", str(tmp_path / "s")]) == 0
 
 
 @pytest.mark.slow
@@ -503,9 +509,9 @@ def _offset_free(tmp_path: Path, real: str, fields: dict[str, object]):
     path = tmp_path / f"offset_free_{real}.toml"
     path.write_text(dump_toml(data))
     spec, scenario = load_spec(path), load_scenario(path)
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     tree = build_tree(solution, spec)
-    out = write_directory(render_files(tree, spec, solution), tmp_path / f"c_{real}")
+    out = write_directory(render_files(tree, spec), tmp_path / f"c_{real}")
     return spec, scenario, solution, tree, load(out)
 
 
@@ -545,7 +551,7 @@ def test_offset_free_estimate_converges_to_the_drag_of_the_wind(tmp_path: Path) 
     data = paper_dict()
     data["scenario"].update(CALM_WIND)
     windy = parse_scenario(data)
-    paper_tree = build_tree(solve(formulate(paper)), paper)
+    paper_tree = build_tree(solved(paper), paper)
     paper_c = load(write_directory(render_files(paper_tree, paper), tmp_path / "paper"))
     paper_figures = metrics(fly(paper, windy, paper_c, paper_tree), paper, windy)
     assert paper_figures["final_error_m"] > 10 * figures["final_error_m"]
@@ -582,9 +588,9 @@ def test_a_declared_measurement_delay_is_compensated(tmp_path: Path) -> None:
     path = tmp_path / "delay.toml"
     path.write_text(dump_toml(data))
     spec, scenario = load_spec(path), load_scenario(path)
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     tree = build_tree(solution, spec)
-    controller = load(write_directory(render_files(tree, spec, solution), tmp_path / "c"))
+    controller = load(write_directory(render_files(tree, spec), tmp_path / "c"))
     assert controller.state().earlier.shape == (1, 2)
     log = fly(spec, scenario, controller, tree)
     seen = metrics(log, spec, scenario)

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import VARIANT_SPECS, dump_toml, paper_dict, variant
+from conftest import VARIANT_SPECS, dump_toml, paper_dict, solved, variant
 from empc_gen.build import load
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import TreeError
-from empc_gen.explicit import Solution, solve
-from empc_gen.formulate import acceleration_rows, control_points, formulate, theta_from
+from empc_gen.explicit import Solution
+from empc_gen.formulate import acceleration_rows, control_points, theta_from
 from empc_gen.polytope import VERTEX_DIM_LIMIT
 from empc_gen.spec import Spec, load_spec
 from empc_gen.tree import (
@@ -41,7 +41,7 @@ SPECS = {"paper": {}, **VARIANT_SPECS}
 def built(request: pytest.FixtureRequest):
     name, outputs = request.param
     spec = variant(codegen={"outputs": outputs}, **SPECS[name])
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     return spec, solution, build_tree(solution, spec)
 
 
@@ -84,7 +84,7 @@ def test_walk_depth_is_bounded(built) -> None:
 
 def test_first_move_uses_fewer_laws_than_regions() -> None:
     spec = variant(codegen={"outputs": "first_move"})
-    tree = build_tree(solve(formulate(spec)), spec)
+    tree = build_tree(solved(spec), spec)
     assert len(tree.tables) == 1  # identical axis blocks share one table
     assert len(tree.tables[0].laws) < 43
     constant = [np.all(law[:, :-1] == 0) for law in tree.tables[0].laws]
@@ -166,7 +166,7 @@ def seven_parameter_spec(tmp_path: Path, outputs: str = "full", real: str = "flo
 
 
 def solve_without_vertices(spec: Spec) -> Solution:
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     for block in solution.solutions:   # the case under test: no vertex lists at all
         assert block.regions[0].E.shape[1] > VERTEX_DIM_LIMIT
         assert all(r.vertices is None for r in block.regions)
@@ -223,7 +223,7 @@ def test_compiled_tree_without_vertices_equals_the_law(tmp_path: Path, outputs: 
     spec = seven_parameter_spec(tmp_path, outputs)
     solution = solve_without_vertices(spec)
     tree = build_tree(solution, spec)
-    ctl = load(write_directory(render_files(tree, spec, solution), tmp_path / spec.name))
+    ctl = load(write_directory(render_files(tree, spec), tmp_path / spec.name))
     u = 2.0**-24
     n, m, T = spec.mpc.degree, spec.mpc.reference_degree, spec.mpc.horizon_s
     lam0 = 2 * (m + 1)
@@ -269,7 +269,7 @@ def test_no_vertex_path_makes_the_vertex_paths_decisions(name: str, outputs: str
     tolerance differently, the bytes.
     """
     spec = variant(codegen={"outputs": outputs}, **SPECS[name])
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     assert all(r.vertices is not None for sol in solution.solutions for r in sol.regions)
     with_points = build_tree(solution, spec)
     stripped = strip_vertices(solution)
@@ -293,7 +293,7 @@ def test_saturated_relabelling_by_lps_matches_the_vertex_test() -> None:
     constant, so both tests have work to do.
     """
     spec = variant(codegen={"outputs": "first_move"})
-    solution = solve(formulate(spec))
+    solution = solved(spec)
     block, _, rows, laws, lift = next(_block_laws(solution, spec))
     regions = solution.solutions[block.problem].regions
     g = np.linalg.lstsq(np.asarray(block.to_reduced).T, lift.T, rcond=None)[0].T

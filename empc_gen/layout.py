@@ -1,0 +1,122 @@
+"""The tree's tables as the C stores them: concatenated over the blocks, global indices.
+
+`layout` is a pure function of a `SearchTree`: it numbers the inner nodes of every table
+in one array, encodes a child as an inner node's index or a flagged leaf law (the
+smallest C type that holds both), and shares one reduction/lift map between blocks that
+have equal ones (the paper's axes). `empc_gen.fixed.plan` quantises these tables and
+`empc_gen.emit` writes them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from empc_gen.errors import BuildError
+from empc_gen.tree import SearchTree
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The flattened tables of a tree, as the C code sees them.
+
+    Only inner nodes are stored: a child reference is an inner node's index or, flagged,
+    the law of a leaf, so leaves cost no storage of their own.
+    """
+
+    node_plane: list[int]
+    node_left: list[int]
+    node_right: list[int]
+    planes: list[list[float]]
+    laws: list[list[list[float]]]
+    block_root: list[int]
+    block_map: list[int]
+    maps: list[tuple[Any, Any]]
+    n_rho: int
+    n_block_theta: int
+    n_block_out: int
+    depth: int
+    ref_type: str
+    ref_bytes: int
+    plane_type: str
+    plane_bytes: int
+
+    @property
+    def n_inner(self) -> int:
+        """Number of stored (inner) nodes."""
+        return len(self.node_plane)
+
+
+def _ref_encoding(n_inner: int, n_laws: int) -> tuple[str, int]:
+    """Return (C type, bytes) of a child reference: one byte while both fit in 7 bits."""
+    top = max(n_inner, n_laws)
+    if top < 2**7:
+        return "uint8_t", 1
+    if top < 2**15:
+        return "int16_t", 2
+    return "int32_t", 4
+
+
+def _leaf_ref(law: int, ref_type: str) -> int:
+    return 0x80 | law if ref_type == "uint8_t" else -1 - law
+
+
+def layout(tree: SearchTree) -> Layout:
+    """Concatenate the tables of all distinct blocks with global indices."""
+    dims = {(tree.tables[b.table].n_rho, len(b.theta_index), len(b.out_index))
+            for b in tree.blocks}
+    if len(dims) != 1:
+        raise BuildError("the generated C needs blocks of equal dimensions; got "
+                         f"(reduced parameters, parameters, outputs) = {sorted(dims)}")
+    (n_rho, n_block_theta, n_block_out), = dims
+    n_inner = sum(int(np.sum(t.node_plane >= 0)) for t in tree.tables)
+    n_laws = sum(len(t.laws) for t in tree.tables)
+    ref_type, ref_bytes = _ref_encoding(n_inner, n_laws)
+    planes: list[list[float]] = []
+    laws: list[list[list[float]]] = []
+    node_plane: list[int] = []
+    node_left: list[int] = []
+    node_right: list[int] = []
+    roots: list[int] = []
+    for table in tree.tables:
+        base_plane, base_law = len(planes), len(laws)
+        inner = np.flatnonzero(table.node_plane >= 0)
+        index = {int(node): len(node_plane) + i for i, node in enumerate(inner)}
+
+        def ref(node: int, table: Any = table, index: Any = index, base_law: int = base_law,
+                ) -> int:
+            if table.node_plane[node] >= 0:
+                return int(index[node])
+            return _leaf_ref(int(table.node_next[node]) + base_law, ref_type)
+
+        roots.append(ref(0))
+        for node in inner:
+            node_plane.append(int(table.node_plane[node]) + base_plane)
+            node_left.append(ref(int(table.node_next[node])))
+            node_right.append(ref(int(table.node_next[node]) + 1))
+        planes.extend(table.planes.tolist())
+        laws.extend(table.laws.tolist())
+    if not node_plane:  # C has no empty arrays: one node and plane, never visited
+        node_plane, node_left, node_right = [0], [roots[0]], [roots[0]]
+    if not planes:
+        planes = [[0.0] * (n_rho + 1)]
+    plane_type, plane_bytes = ("uint8_t", 1) if len(planes) <= 256 else ("int16_t", 2)
+    # Blocks with equal reduction and lift matrices (the paper's axes) share one map.
+    maps: list[tuple[Any, Any]] = []
+    block_map = []
+    for b in tree.blocks:
+        for position, (R, lift) in enumerate(maps):
+            if np.array_equal(R, b.to_reduced) and np.array_equal(lift, b.lift):
+                block_map.append(position)
+                break
+        else:
+            maps.append((b.to_reduced, b.lift))
+            block_map.append(len(maps) - 1)
+    return Layout(node_plane=node_plane, node_left=node_left, node_right=node_right,
+                  planes=planes, laws=laws, block_root=[roots[b.table] for b in tree.blocks],
+                  block_map=block_map, maps=maps, n_rho=n_rho, n_block_theta=n_block_theta,
+                  n_block_out=n_block_out, depth=max(t.depth for t in tree.tables),
+                  ref_type=ref_type, ref_bytes=ref_bytes, plane_type=plane_type,
+                  plane_bytes=plane_bytes)

@@ -1,0 +1,137 @@
+"""What ``empc-gen build --target`` measures and records, and the spec's budgets."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from empc_gen.errors import BuildError
+from empc_gen.mcu.emulator import Emulator, StepInput
+from empc_gen.mcu.walks import deepest_thetas
+from empc_gen.toolchain import (
+    TOOLCHAIN_HINT,
+    Target,
+    compile_objects,
+    get_target,
+    section_sizes,
+    soft_float_helpers,
+    stack_usage,
+    undefined_symbols,
+)
+from empc_gen.tree import SearchTree
+
+
+def target_report(directory: str | Path, target: str | Target, tree: SearchTree,
+                  info: dict[str, Any], *, count: bool) -> dict[str, Any]:
+    """Return what ``empc-gen build --target`` records in report.json ("target").
+
+    The compiler and flags always; when the compiler is present, the section sizes of the
+    controller objects (``flash_bytes`` = text + rodata + data), the symbols they need from
+    elsewhere and which of those are floating-point helpers, and the stack of each API
+    function; with ``count`` (a Cortex-M target and unicorn installed), the worst
+    instruction counts of ``<name>_solve`` and ``<name>_step`` over the tree's longest
+    walks (`deepest_thetas`, step at 9 yaws) and of ``<name>_reference_window``.
+
+    Parameters
+    ----------
+    directory : str or Path
+        The rendered C files (``<name>.c``, ``<name>_data.c`` and the headers).
+    target : str or Target
+    tree : SearchTree
+        The law those files evaluate.
+    info : dict
+        Their report (`empc_gen.emit.report`: name, real type, sizes, API formats).
+    count : bool
+        Emulate and count instructions.
+
+    Returns
+    -------
+    dict
+    """
+    tgt = get_target(target)
+    out: dict[str, Any] = {"name": tgt.name, "cc": tgt.cc, "cflags": list(tgt.cflags)}
+    if shutil.which(tgt.cc) is None:
+        out["sizes"] = None
+        out["missing"] = f"{tgt.cc} not found ({TOOLCHAIN_HINT})"
+        return out
+    with tempfile.TemporaryDirectory(prefix=f"empc_{tgt.name}_") as tmp:
+        objects = compile_objects(directory, tgt, Path(tmp), name=info["name"])
+        sizes = section_sizes(objects, tgt)
+        symbols = undefined_symbols(objects, tgt)
+    total = sizes["total"]
+    out |= {"sizes": sizes, "flash_bytes": total["text"] + total["rodata"] + total["data"],
+            "ram_bytes": total["data"] + total["bss"], "undefined_symbols": sorted(symbols),
+            "float_helpers": sorted(soft_float_helpers(symbols)),
+            "stack_bytes": stack_usage(directory, tgt, name=info["name"])}
+    if count and tgt.cpu is not None and importlib.util.find_spec("unicorn") is not None:
+        emulator = Emulator(directory, tgt, report=info)
+        deepest = deepest_thetas(tree, float32=info["real"] == "float32", limit=4)
+        yaws = np.linspace(-math.pi, math.pi, 9)
+        velocity_gain = float(info["velocity_gain_s"])
+        solve = ([emulator.solve(th).instructions for th in deepest]
+                 if info["outputs"] == "full" else [])
+        step = [emulator.run(StepInput.from_theta(
+                    th, velocity_gain, yaw, n_disturbance=emulator.n_disturbance,
+                    lead_s=emulator.lead_s)).instructions
+                for th in deepest for yaw in yaws]
+        out["instructions"] = {"solve_worst": max(solve, default=None),
+                               "step_worst": max(step),
+                               "inputs": f"{len(deepest)} theta on the longest tree walks, "
+                                         "step at 9 yaws in [-pi, pi]"}
+        if info["real"] != "fixed":
+            out["instructions"]["reference_window"] = window_counts(emulator)
+    return out
+
+
+def window_counts(emulator: Emulator) -> dict[str, Any]:
+    """Return the instructions of ``<name>_reference_window`` on a 3-segment reference.
+
+    Three segments of the reference degree m, 5 s each, the horizon T of the build: at
+    t = 0.5 s (inside the first, eq. 20), across the first boundary (5 - T/2), across
+    the end (15 - T/2) and past it (20 s, the end point held).
+    """
+    report = emulator.report
+    degree = emulator.n_ref // 2 - 1
+    horizon = float(report["horizon_s"])
+    j = np.arange(degree + 1, dtype=float)
+    segments = [(np.stack([10.0 * (k + j / max(degree, 1)), 2.0 * k + j * j / 4]), 5.0)
+                for k in range(3)]
+    times = {"inside": 0.5, "across_boundary": 5.0 - horizon / 2,
+             "across_end": 15.0 - horizon / 2, "past_end": 20.0}
+    counts = {k: emulator.reference_window(segments, t).instructions for k, t in times.items()}
+    return {**counts, "worst": max(counts.values()),
+            "inputs": "3 segments of degree m, 5 s each (mcu.window_counts)"}
+
+
+def check_budgets(info: dict[str, Any], max_flash_bytes: int | None,
+                  max_instructions: int | None, source: str) -> None:
+    """Raise `BuildError` naming the budget when a `target_report` exceeds it."""
+    name = info["name"]
+    if max_flash_bytes is not None:
+        if info.get("sizes") is None:
+            raise BuildError(f"{source}: [codegen] max_flash_bytes needs {info['missing']}")
+        if info["flash_bytes"] > max_flash_bytes:
+            total = info["sizes"]["total"]
+            raise BuildError(
+                f"{source}: [codegen] max_flash_bytes = {max_flash_bytes} exceeded: the "
+                f"controller takes {info['flash_bytes']} bytes of flash on {name} (text "
+                f"{total['text']} + rodata {total['rodata']} + data {total['data']})")
+    if max_instructions is not None:
+        counted = info.get("instructions")
+        if counted is None:
+            why = info.get("missing") or (
+                "a Cortex-M target (--target cortex-m4f or cortex-m0plus)"
+                if get_target(name).cpu is None else "the unicorn package (pip install "
+                "empc-gen[mcu])")
+            raise BuildError(f"{source}: [codegen] max_instructions needs {why}")
+        if counted["step_worst"] > max_instructions:
+            raise BuildError(
+                f"{source}: [codegen] max_instructions = {max_instructions} exceeded: "
+                f"the step takes {counted['step_worst']} instructions in the worst case on "
+                f"{name} ({counted['inputs']})")
