@@ -14,6 +14,7 @@ import importlib.util
 import itertools
 import json
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -24,12 +25,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from cffi import FFI
+from cffi import FFI, CDefError
 from numpy.typing import NDArray
 
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
-from empc_gen.toolchain import STRICT_CFLAGS, header_declarations
+from empc_gen.toolchain import HOST_HINT, STRICT_CFLAGS, header_declarations
 
 _module_numbers = itertools.count(1)  # each load is a new extension module
 
@@ -187,24 +188,32 @@ def load(directory: str | Path, *, extra_cflags: list[str] | None = None) -> Con
     try:
         report = json.loads((directory / "report.json").read_text())
         name = str(report["name"])
-    except (OSError, ValueError, KeyError) as exc:
+    except (OSError, ValueError, KeyError, TypeError) as exc:
         raise BuildError(f"{directory}: not a build directory ({exc})") from None
     sources = [directory / f"{name}.c", directory / f"{name}_data.c", directory / f"{name}.h"]
     for source in sources:
         if not source.is_file():
             raise BuildError(f"{source}: missing")
-    cc = os.environ.get("CC", "cc")
+    cc = shlex.split(os.environ.get("CC", "cc")) or ["cc"]  # "ccache gcc" is two words
     module = f"_empc_{name}_{next(_module_numbers)}"
     ffi = FFI()
-    ffi.cdef(header_declarations(directory / f"{name}.h", cc))
+    try:
+        ffi.cdef(header_declarations(directory / f"{name}.h", cc))
+    except CDefError as exc:
+        raise BuildError(f"{directory / (name + '.h')}: not a header empc-gen wrote ({exc})"
+                         ) from None
     flags = [*STRICT_CFLAGS, "-fPIC", *(extra_cflags or [])]
     workdir = Path(tempfile.mkdtemp(prefix="empc_build_"))
     try:
         objects = []
         for source in sources[:2]:  # the generated code, with the strict flags
             obj = workdir / (source.stem + ".o")
-            proc = subprocess.run([cc, *flags, "-I", str(directory), "-c", str(source), "-o",
-                                   str(obj)], capture_output=True, text=True)
+            try:
+                proc = subprocess.run([*cc, *flags, "-I", str(directory), "-c", str(source),
+                                       "-o", str(obj)], capture_output=True, text=True)
+            except FileNotFoundError:
+                raise BuildError(f"{cc[0]}: not found, needed to compile {source} "
+                                 f"({HOST_HINT})") from None
             if proc.returncode != 0:
                 raise BuildError(f"{source}: compiling with {' '.join(flags)} failed:\n"
                                  f"{proc.stderr.strip()}")

@@ -7,6 +7,7 @@ An `EmpcError` is one line on stderr and exit code 2 (bad input, a refused spec)
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 from collections.abc import Sequence
@@ -178,6 +179,17 @@ def _cmd_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_toolchain(args: argparse.Namespace) -> int:
+    from empc_gen import toolchain
+
+    if args.make:
+        sys.stdout.write(toolchain.make_fragment())
+    else:
+        for target in args.target or sorted(toolchain.TARGETS):
+            print(json.dumps(toolchain.describe(target)))
+    return 0
+
+
 def _structure_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", metavar="SPEC", help="TOML spec file")
     parser.add_argument("--no-separate", action="store_true",
@@ -252,6 +264,14 @@ def _parser() -> argparse.ArgumentParser:
     inspect_cmd = sub.add_parser("inspect", help="print what a .empc file holds")
     inspect_cmd.add_argument("file", metavar="FILE.empc")
     inspect_cmd.set_defaults(run=_cmd_inspect)
+    toolchain_cmd = sub.add_parser("toolchain", help="print the compilers and flags the "
+                                   "controller is built and measured with")
+    toolchain_cmd.add_argument("target", nargs="*", metavar="TARGET",
+                               help="host, cortex-m4f or cortex-m0plus (default: all), one "
+                                    "JSON line each")
+    toolchain_cmd.add_argument("--make", action="store_true",
+                               help="every target as make variables (firmware/Makefile)")
+    toolchain_cmd.set_defaults(run=_cmd_toolchain)
     return parser
 
 

@@ -1,10 +1,12 @@
 """Render the generated C controller and its report from a `SearchTree` (templates/*.j2).
 
-Writes ``<name>.h`` (API, sizes, status codes, the numeric-type layer),
+Writes ``<name>.h`` (the API: sizes, status codes, the numeric-type layer, units and
+formats, the measured cost), ``<name>_internal.h`` (the table struct and tree encoding),
 ``<name>.c`` (the evaluator and eq. 5), ``<name>_data.c`` (one read-only table object),
 ``<name>.empc`` (the tree, versioned and CRC-checked) and ``report.json``. Numbers are
 written exactly and reproducibly: float32 tables as ``%.9g`` of the float32 value with an
-``f`` suffix, float64 as Python's shortest round-trip ``repr``.
+``f`` suffix, float64 as Python's shortest round-trip ``repr``. Everything but the
+header's cost lines and the report's "target" section is a function of the spec alone.
 """
 
 from __future__ import annotations
@@ -105,7 +107,7 @@ def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
     }
 
 
-def render_files(tree: SearchTree, spec: Spec, plan: fixed.FixedPlan | None = None,
+def render_files(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None = None,
                  measured: dict[str, Any] | None = None) -> dict[str, bytes]:
     """Return every file of a build directory, by name.
 
@@ -163,21 +165,38 @@ def render_files(tree: SearchTree, spec: Spec, plan: fixed.FixedPlan | None = No
     return _files(tree, spec, info, "controller.c.j2", context)
 
 
-def _cost_context(measured: dict[str, Any] | None) -> dict[str, Any] | None:
-    """Return the header's cost lines from a target report (None: not measured)."""
-    if measured is None or measured.get("stack_bytes") is None:
-        return None
+def _cost_context(measured: dict[str, Any] | None) -> list[str]:
+    """Return the header's cost lines from a target report: what was measured, or why not."""
+    if measured is None:
+        return ["Not measured: rendered without a target report (empc_gen.generate and",
+                "empc-gen build measure it)."]
+    if measured.get("sizes") is None:
+        return [f"Not measured: {measured['missing']}."]
+    lines = [f"Measured for {measured['name']} when this build was made ({measured['cc']}, "
+             f"the flags in", 'report.json "target" "cflags"):']
     order = ("step", "solve", "reference_window", "init")
-    frames = measured["stack_bytes"]["functions"]
-    counted = measured.get("instructions") or {}
+    if measured.get("stack_bytes") is None:
+        lines.append(f"  stack: not measured, {measured['stack_missing']}")
+    else:
+        frames = measured["stack_bytes"]["functions"]
+        lines += ["  stack, bytes: " + ", ".join(f"{f} {frames[f]['bytes']}" for f in order
+                                                if f in frames),
+                  "    (gcc -fstack-usage: the deepest call chain of this code; library calls "
+                  "add theirs)"]
+    counted = measured.get("instructions")
+    if counted is None:
+        lines.append(f"  instructions: {measured['instructions_missing']}")
+        return lines
     worst = {"step": counted.get("step_worst"), "solve": counted.get("solve_worst"),
              "reference_window": (counted.get("reference_window") or {}).get("worst")}
-    return {
-        "target": measured["name"], "cc": measured["cc"],
-        "stack": ", ".join(f"{f} {frames[f]['bytes']}" for f in order if f in frames),
-        "instructions": ", ".join(f"{f} {worst[f]}" for f in order
-                                  if worst.get(f) is not None),
-    }
+    walks = " and ".join(f for f in ("step", "solve") if worst[f] is not None)
+    lines += ["  instructions, worst case: " + ", ".join(
+                  f"{f} {worst[f]}" for f in order if worst.get(f) is not None),
+              f"    (emulated, library code included; {walks} over the tree's longest walks"
+              + ("," if worst["reference_window"] is not None else ")")]
+    if worst["reference_window"] is not None:
+        lines.append("    reference_window on a 3-segment reference)")
+    return lines
 
 
 def _window_context(spec: Spec, real: str) -> dict[str, Any]:

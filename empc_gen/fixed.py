@@ -823,7 +823,7 @@ def _cordic_constants(spec: Spec, accel: float) -> dict[str, Any]:
         "q": {"cordic_vector": q_w, "cordic_angle": ANGLE_Q, "cordic_iterations":
               CORDIC_ITERATIONS, "cordic_inverse_gain": q_inv, "cordic_mass": q_mass},
         "tables": {
-            "atan": [int(v) for v in atan_q],
+            "atan": tuple(int(v) for v in atan_q),
             "inverse_gain": int(quantise(1 / gain, q_inv)[0]),
             "mass_over_gain": int(quantise(spec.vehicle.mass_kg / gain, q_mass)[0]),
             "gravity_w": int(quantise(g, q_w)[0]),

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from empc_gen import fixed
 from empc_gen.emit import (
     install_directory,
@@ -24,8 +26,9 @@ from empc_gen.emit import (
     staging_directory,
     write_directory,
 )
+from empc_gen.errors import BuildError
 from empc_gen.explicit import Solution, solve
-from empc_gen.formulate import formulate
+from empc_gen.formulate import MPQP, formulate
 from empc_gen.spec import Spec, load_spec
 from empc_gen.tree import SearchTree, build_tree
 
@@ -65,6 +68,12 @@ class BuildReport:
     def target(self) -> dict[str, Any]:
         """Return the target section of the report (sizes, flags, instructions)."""
         return dict(self.report["target"])
+
+
+def _same_problem(a: MPQP, b: MPQP) -> bool:
+    """Return whether two mpQPs have the same matrices, bounds and domain."""
+    return all(np.array_equal(getattr(a, f), getattr(b, f))
+               for f in ("H", "f", "F", "A", "b", "B", "theta_lb", "theta_ub", "D", "d"))
 
 
 def _quiet(_: str) -> None:
@@ -128,9 +137,11 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
     spec = spec_or_path if isinstance(spec_or_path, Spec) else load_spec(spec_or_path)
     if solution is None:
         solution = solve_spec(spec, separate=separate, reduce=reduce, progress=say)
+    elif not _same_problem(solution.mpqp, formulate(spec)):
+        raise BuildError(f"{spec.source}: the solution given is not of this spec's mpQP")
     tree = build_tree(solution, spec)
     plan = fixed.plan(tree, spec) if spec.codegen.real == "fixed" else None
-    files = render_files(tree, spec, plan)
+    files = render_files(tree, spec, plan=plan)
     info = json.loads(files["report.json"])
     staging = write_directory(files, staging_directory(destination) / "out")
     try:
@@ -141,7 +152,7 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
             mcu.check_budgets(built, spec.codegen.max_flash_bytes,
                               spec.codegen.max_instructions, spec.source)
         # The figures go into the header's comments and the report; nothing measured changes.
-        files = render_files(tree, spec, plan, measured=built)
+        files = render_files(tree, spec, plan=plan, measured=built)
         info = json.loads(files["report.json"])
         for name in (f"{spec.name}.h", "report.json"):
             (staging / name).write_bytes(files[name])

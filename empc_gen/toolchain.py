@@ -3,7 +3,7 @@
 `STRICT_CFLAGS` (C99, every warning an error) compile the controller everywhere: the
 host's cffi module (`empc_gen.build`), the Cortex-M targets (`TARGETS`, with their
 ``-m`` flags and one section per function for ``--gc-sections``), the emulation driver
-and the firmware (``firmware/Makefile`` asks ``python -m empc_gen.toolchain``). The
+and the firmware (``firmware/Makefile`` includes ``empc-gen toolchain --make``). The
 objects are measured with the target's binutils: `section_sizes`, `undefined_symbols`,
 `soft_float_helpers`, and `stack_usage` with gcc's ``-fstack-usage``.
 `header_declarations` turns a build's public header into the cffi declarations, so the
@@ -12,7 +12,6 @@ C API is written once, in ``templates/header.h.j2``.
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import re
@@ -112,13 +111,16 @@ def _first_line(text: str) -> str:
     return lines[0] if lines else "no message"
 
 
+HOST_HINT = "install a C compiler (Debian/Ubuntu: apt-get install gcc) or set CC"
+
+
 def run_tool(command: Sequence[str], what: str) -> str:
     """Run a tool; a missing tool or a failure is a one-line `BuildError`."""
     try:
         proc = subprocess.run(list(command), capture_output=True, text=True, check=False)
     except FileNotFoundError:
-        raise BuildError(f"{command[0]}: not found, needed for {what} ({TOOLCHAIN_HINT})"
-                         ) from None
+        hint = TOOLCHAIN_HINT if command[0].startswith("arm-none-eabi-") else HOST_HINT
+        raise BuildError(f"{command[0]}: not found, needed for {what} ({hint})") from None
     if proc.returncode != 0:
         raise BuildError(f"{what}: {command[0]} failed (exit {proc.returncode}): "
                          f"{_first_line(proc.stderr + proc.stdout)}")
@@ -179,7 +181,7 @@ def compile_objects(directory: str | Path, target: str | Target,
             raise BuildError(f"{source}: missing")
         obj = out / f"{stem}.o"
         run_tool([tgt.cc, *tgt.cflags, "-I", str(directory), "-c", str(source), "-o", str(obj)],
-             f"compiling {source} for {tgt.name}")
+                 f"compiling {source} for {tgt.name}")
         objects.append(obj)
     return objects
 
@@ -344,39 +346,58 @@ def soft_float_helpers(symbols: Iterable[str]) -> set[str]:
     return {s for s in symbols if _FLOAT_HELPER.fullmatch(s) or s in LIBM_NAMES}
 
 
-def header_declarations(header: str | Path, cc: str = "cc") -> str:
+def header_declarations(header: str | Path, cc: Sequence[str] = ("cc",)) -> str:
     """Return a build's public header as cffi declarations (its C API, once).
 
     The header goes through the C preprocessor with comments dropped, the conversion
     helpers of fixed builds off (``<NAME>_NO_FLOAT_HELPERS``) and ``<stdint.h>`` an empty
     file (cffi knows the fixed-width types), which leaves the typedefs, structs and
-    prototypes with every size macro expanded.
+    prototypes with every size macro expanded. ``cc`` is the compiler command (its words).
     """
     header = Path(header)
     name = header.stem
     with tempfile.TemporaryDirectory(prefix="empc_cdef_") as tmp:
         (Path(tmp) / "stdint.h").write_text("")
-        return run_tool([cc, "-E", "-P", "-nostdinc", "-isystem", tmp,
+        return run_tool([*cc, "-E", "-P", "-nostdinc", "-isystem", tmp,
                          f"-D{name.upper()}_NO_FLOAT_HELPERS", "-x", "c", str(header)],
                         f"reading the declarations of {header}")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Print a target's compiler, flags or link flags (for ``firmware/Makefile``)."""
-    parser = argparse.ArgumentParser(prog="python -m empc_gen.toolchain",
-                                     description=main.__doc__)
-    parser.add_argument("what", choices=["cc", "cflags", "ldflags", "ldlibs", "json"])
-    parser.add_argument("target", choices=sorted(TARGETS))
-    args = parser.parse_args(argv)
-    tgt = TARGETS[args.target]
-    values = {"cc": [tgt.cc], "cflags": list(tgt.cflags),
-              "ldflags": [*tgt.arch_flags, *LINK_FLAGS], "ldlibs": list(LINK_LIBS)}
-    if args.what == "json":
-        print(json.dumps(values, indent=2))
-    else:
-        print(" ".join(values[args.what]))
-    return 0
+def link_flags(target: str | Target) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Return (flags, libraries) that link a program for a target.
+
+    Cortex-M: the ``-m`` flags, newlib-nano, no startup files, ``--gc-sections``; the
+    host: libm only.
+    """
+    tgt = get_target(target)
+    if tgt.cpu is None and tgt.name == "host":
+        return (), ("-lm",)
+    return (*tgt.arch_flags, *LINK_FLAGS), LINK_LIBS
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def make_fragment() -> str:
+    """Return the Cortex-M targets' compilers and flags as make variables.
+
+    ``firmware/Makefile`` includes it (``empc-gen toolchain --make``, rendered from
+    ``toolchain.mk.j2``), so the firmware is compiled with the flags the controller was
+    sized and counted with.
+    """
+    from empc_gen import __version__
+    from empc_gen.templating import render
+
+    targets = []
+    for t in TARGETS.values():
+        if t.name != "host":
+            ldflags, ldlibs = link_flags(t)
+            targets.append({"key": t.name.replace("-", "_"), "cc": t.cc, "size": t.size,
+                            "cflags": " ".join(t.cflags), "ldflags": " ".join(ldflags),
+                            "ldlibs": " ".join(ldlibs)})
+    return render("toolchain.mk.j2", version=__version__, targets=targets)
+
+
+def describe(target: str | Target) -> dict[str, Any]:
+    """Return a target's compiler, binutils and flags (``empc-gen toolchain TARGET``)."""
+    tgt = get_target(target)
+    ldflags, ldlibs = link_flags(tgt)
+    return {"target": tgt.name, "cc": tgt.cc, "size": tgt.size, "cflags": list(tgt.cflags),
+            "ldflags": list(ldflags), "ldlibs": list(ldlibs)}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import shutil
 import struct
@@ -291,6 +292,16 @@ def test_firmware_builds_boots_and_steps_on_a_tick(paper, tmp_path: Path) -> Non
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count("firmware.elf") >= 4  # linked and sized, per target
     arm = unicorn.arm_const
+    for name, target in (("m4f", "cortex-m4f"), ("m0plus", "cortex-m0plus")):
+        # the firmware compiles the controller with the flags it was measured with
+        measured = json.loads((firmware / "build" / name / "controller" / "report.json"
+                               ).read_text())["target"]
+        assert measured["name"] == target and measured["instructions"]["step_worst"] > 0
+        main_c = [line for line in proc.stdout.splitlines() if line.endswith(
+            f"main.c -o build/{name}/main.o")]
+        assert len(main_c) == 1 and " ".join(measured["cflags"]) in main_c[0]
+        header = (firmware / "build" / name / "controller" / "empc.h").read_text()
+        assert f"step {measured['instructions']['step_worst']}" in header
     for name, cpu in (("m4f", arm.UC_CPU_ARM_CORTEX_M4), ("m0plus", arm.UC_CPU_ARM_CORTEX_M0)):
         seen = boot(firmware / "build" / name / "firmware.elf", cpu)
         vectors, symbols = seen["vectors"], seen["symbols"]

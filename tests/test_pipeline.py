@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 import empc_gen
-from conftest import PAPER_TOML, dump_toml, paper_dict
+from conftest import PAPER_TOML, dump_toml, paper_dict, solved, variant
 from empc_gen.cli import main
 from empc_gen.errors import EmpcError, SpecError
 
@@ -90,3 +90,12 @@ def test_header_states_what_was_measured_and_nothing_else_changes(tmp_path: Path
     stated = dict(re.findall(r"(\w+) (\d+)", re.search(r"stack, bytes: (.*)", header)[1]))
     assert {k: int(v) for k, v in stated.items()} == {k: v["bytes"] for k, v in frames.items()}
     assert "Not measured" in unmeasured and "stack, bytes" not in unmeasured
+
+
+def test_generate_refuses_a_solution_of_another_spec(tmp_path: Path) -> None:
+    spec, other = variant(), variant(check_points=6)
+    with pytest.raises(EmpcError, match="not of this spec's mpQP"):
+        empc_gen.generate(spec, tmp_path / "x", solution=solved(other))
+    assert not (tmp_path / "x").exists()
+    built = empc_gen.generate(spec, tmp_path / "y", solution=solved(spec))
+    assert built.report["regions"] == 1849

@@ -71,13 +71,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--target", action="append", choices=sorted(TARGETS),
                         help="repeatable; default cortex-m4f and cortex-m0plus")
     parser.add_argument("--spec", type=Path,
-                        help="the build's spec: realistic thetas (verify.realistic_thetas) "
-                             "and step counts")
+                        help="the build's spec: realistic thetas (verify.realistic_thetas)")
     parser.add_argument("-n", type=int, default=200, help="realistic thetas (with --spec)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
     try:
-        thetas, gain = np.zeros((0, 0)), None
+        report = read_report(args.directory)
+        thetas, gain = np.zeros((0, 0)), report.get("velocity_gain_s")  # T / n
         rng = np.random.default_rng(args.seed)
         if args.spec is not None:
             from empc_gen.formulate import formulate
@@ -86,7 +86,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             spec = load_spec(args.spec)
             thetas = realistic_thetas(spec, formulate(spec), args.n, rng)
             gain = spec.mpc.horizon_s / spec.mpc.degree
-        report = read_report(args.directory)
         tree = load_tree(args.directory / f"{report['name']}.empc")
         deepest = deepest_thetas(tree, float32=report["real"] == "float32")
         yaws = rng.uniform(-math.pi, math.pi, size=max(len(thetas), len(deepest)))

@@ -14,11 +14,10 @@ from typing import Any
 from empc_gen import __version__
 from empc_gen.templating import render
 from empc_gen.toolchain import (
-    LINK_FLAGS,
-    LINK_LIBS,
     Target,
     compile_objects,
     get_target,
+    link_flags,
     read_report,
     run_tool,
 )
@@ -70,10 +69,10 @@ def link_elf(directory: str | Path, target: str | Target,
                              window=report["real"] != "fixed", max_segments=MAX_SEGMENTS,
                              delay=int(report.get("measurement_delay_ticks", 0))))
     run_tool([tgt.cc, *tgt.cflags, "-I", str(directory), "-c", str(driver), "-o",
-          str(out / "mcu_driver.o")], f"compiling the emulation driver for {tgt.name}")
+              str(out / "mcu_driver.o")], f"compiling the emulation driver for {tgt.name}")
     script = linker_script(out / "mcu_emu.ld")
     elf = out / "controller.elf"
-    run_tool([tgt.cc, *tgt.arch_flags, *LINK_FLAGS, "-T", str(script), str(out / "mcu_driver.o"),
-          *map(str, objects), *LINK_LIBS, "-o", str(elf)],
-         f"linking {name} for {tgt.name}")
+    ldflags, ldlibs = link_flags(tgt)
+    run_tool([tgt.cc, *ldflags, "-T", str(script), str(out / "mcu_driver.o"),
+              *map(str, objects), *ldlibs, "-o", str(elf)], f"linking {name} for {tgt.name}")
     return elf

@@ -69,7 +69,18 @@ def target_report(directory: str | Path, target: str | Target, tree: SearchTree,
             "ram_bytes": total["data"] + total["bss"], "undefined_symbols": sorted(symbols),
             "float_helpers": sorted(soft_float_helpers(symbols)),
             "stack_bytes": stack_usage(directory, tgt, name=info["name"])}
-    if count and tgt.cpu is not None and importlib.util.find_spec("unicorn") is not None:
+    if out["stack_bytes"] is None:
+        out["stack_missing"] = (f"{tgt.cc} has no -fstack-usage -fcallgraph-info=su "
+                                f"(gcc 10 or later has both)")
+    if tgt.cpu is None:
+        out["instructions_missing"] = ("counted on a Cortex-M target only (--target "
+                                       "cortex-m4f or cortex-m0plus)")
+    elif importlib.util.find_spec("unicorn") is None:
+        out["instructions_missing"] = ("the unicorn package is not installed "
+                                       "(pip install 'empc-gen[mcu]')")
+    elif not count:
+        out["instructions_missing"] = "not counted"
+    if "instructions_missing" not in out:
         emulator = Emulator(directory, tgt, report=info)
         deepest = deepest_thetas(tree, float32=info["real"] == "float32", limit=4)
         yaws = np.linspace(-math.pi, math.pi, 9)
