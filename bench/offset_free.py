@@ -47,8 +47,13 @@ NOISY = {"position_noise_m": 0.02, "velocity_noise_mps": 0.05}
 Flight = tuple[str, str, dict[str, Any], float]
 
 
-def flights(quick: bool, latency: int) -> list[Flight]:
-    """Return (name, plant, scenario fields, steady_rms_m target) per flight."""
+def flights(quick: bool, latency: int, paper_weights: bool = False) -> list[Flight]:
+    """Return (name, plant, scenario fields, steady_rms_m target) per flight.
+
+    The targets are the tracking issue's: RotorPy with drag 10 mm (15 mm with the paper's
+    weights), drag + wind + gusts 15 mm, with noise, latency and mass mismatch 30 mm, calm
+    5 mm.
+    """
     seeds = [(seed, mass) for seed in ((1, 2) if quick else (1, 2, 3, 4, 5))
              for mass in (0.8, 1.2)]
     noisy: list[Flight] = [
@@ -59,7 +64,7 @@ def flights(quick: bool, latency: int) -> list[Flight]:
         return noisy
     out: list[Flight] = []
     if not quick and importlib.util.find_spec("rotorpy") is not None:
-        out.append(("rotorpy-drag", "rotorpy-drag", {}, 0.010))
+        out.append(("rotorpy-drag", "rotorpy-drag", {}, 0.015 if paper_weights else 0.010))
     out.append(("builtin, drag + wind + gusts", "builtin", WINDY, 0.015))
     return [*out, *noisy, ("builtin, calm", "builtin", {}, 0.005)]
 
@@ -89,8 +94,9 @@ def main() -> int:
             spec = parse_spec(data, source=str(EXAMPLE))
             built = generate(spec, Path(tmp) / f"c{index}", budgets=False)
             tree, controller = built.tree, load(built.directory)
-            for name, plant, fields, target in flights(args.quick, latency):
-                if weights.startswith("paper") and "noise" in name:
+            paper_weights = weights.startswith("paper")
+            for name, plant, fields, target in flights(args.quick, latency, paper_weights):
+                if paper_weights and "noise" in name:
                     continue
                 flown = copy.deepcopy(data)
                 flown["scenario"].update(fields)
