@@ -370,7 +370,7 @@ def link_flags(target: str | Target) -> tuple[tuple[str, ...], tuple[str, ...]]:
     host: libm only.
     """
     tgt = get_target(target)
-    if tgt.cpu is None and tgt.name == "host":
+    if tgt.name == "host":
         return (), ("-lm",)
     return (*tgt.arch_flags, *LINK_FLAGS), LINK_LIBS
 
@@ -385,13 +385,9 @@ def make_fragment() -> str:
     from empc_gen import __version__
     from empc_gen.templating import render
 
-    targets = []
-    for t in TARGETS.values():
-        if t.name != "host":
-            ldflags, ldlibs = link_flags(t)
-            targets.append({"key": t.name.replace("-", "_"), "cc": t.cc, "size": t.size,
-                            "cflags": " ".join(t.cflags), "ldflags": " ".join(ldflags),
-                            "ldlibs": " ".join(ldlibs)})
+    targets = [{"key": name.replace("-", "_")}
+               | {k: v if isinstance(v, str) else " ".join(v) for k, v in describe(name).items()}
+               for name in TARGETS if name != "host"]
     return render("toolchain.mk.j2", version=__version__, targets=targets)
 
 

@@ -136,11 +136,9 @@ def check_budgets(info: dict[str, Any], max_flash_bytes: int | None,
     if max_instructions is not None:
         counted = info.get("instructions")
         if counted is None:
-            why = info.get("missing") or (
-                "a Cortex-M target (--target cortex-m4f or cortex-m0plus)"
-                if get_target(name).cpu is None else "the unicorn package (pip install "
-                "empc-gen[mcu])")
-            raise BuildError(f"{source}: [codegen] max_instructions needs {why}")
+            why = info.get("missing") or info["instructions_missing"]
+            raise BuildError(f"{source}: [codegen] max_instructions needs instruction "
+                             f"counts: {why}")
         if counted["step_worst"] > max_instructions:
             raise BuildError(
                 f"{source}: [codegen] max_instructions = {max_instructions} exceeded: "
