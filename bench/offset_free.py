@@ -14,7 +14,9 @@ weights (Q = 1, R = 2) through the compiled C controller:
 * the builtin plant without drag, wind or noise.
 
 Prints a table of settle time, steady_rms_m and final error per flight, each against its
-target, and writes ``build/bench/offset_free.json`` and the "offset_free" section of
+target, and for both weight sets the law's feedback off the bounds and its closed-loop
+poles (`closed_loop`: how fast a transient decays once no bound binds); writes
+``build/bench/offset_free.json`` and the "offset_free" section of
 ``build/bench/results.json``.
 
 Usage: python bench/offset_free.py [--quick]   (--quick: seeds 1-2, no RotorPy)
@@ -31,11 +33,14 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from empc_gen import generate
+import numpy as np
+
+from empc_gen import generate, theta_from
 from empc_gen.build import load
 from empc_gen.sim.flight import fly, metrics
 from empc_gen.sim.scenario import parse_scenario
-from empc_gen.spec import parse_spec
+from empc_gen.spec import Spec, parse_spec
+from empc_gen.tree import SearchTree
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "paper_offset_free.toml"
@@ -78,6 +83,32 @@ CONTROLLERS: list[tuple[str, dict[str, Any], dict[str, Any], int]] = [
 ]
 
 
+def closed_loop(spec: Spec, tree: SearchTree, step_m: float = 0.01) -> dict[str, Any]:
+    """Return the law's feedback off the bounds and the poles it gives, on the x axis.
+
+    Near theta = 0 (vehicle and a resting reference at the origin, d = 0) no bound binds and
+    the explicit law is linear; with the deviation cost it is ``u = k_p e + k_v e'`` in the
+    error from any straight reference (the reductions' invariance), read here from the
+    law at e = step_m and e' = step_m. The closed loop ``e'' = k_p e + k_v e'`` (continuous,
+    the attitude loop ideal) has the roots of ``s^2 - k_v s - k_p``: the slowest decay of
+    a transient once the bounds release it.
+    """
+    n_ref = spec.mpc.reference_degree + 1
+    gains = []
+    for state in ([step_m, 0.0, 0.0, 0.0], [0.0, 0.0, step_m, 0.0]):
+        theta = theta_from(np.array(state), np.zeros((2, n_ref)), spec,
+                           np.zeros(2) if spec.disturbance is not None else None)
+        status, u = tree.first_move(theta)
+        if status != 0:
+            raise RuntimeError(f"the law at {theta} returned status {status}")
+        gains.append(float(u[0]) / step_m)
+    k_p, k_v = gains
+    poles = np.roots([1.0, -k_v, -k_p])
+    return {"k_p_per_s2": k_p, "k_v_per_s": k_v,
+            "poles_per_s": [[float(p.real), float(p.imag)] for p in poles],
+            "time_constant_s": float(-1.0 / poles.real.max())}
+
+
 def main() -> int:
     """Fly every flight with both weight sets; print and write the table."""
     parser = argparse.ArgumentParser(description=__doc__,
@@ -85,7 +116,7 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
     base = tomllib.loads(EXAMPLE.read_text())
-    rows = []
+    rows, loops = [], {}
     with tempfile.TemporaryDirectory(prefix="empc_offset_free_") as tmp:
         for index, (weights, mpc, codegen, latency) in enumerate(CONTROLLERS):
             data = copy.deepcopy(base)
@@ -95,6 +126,12 @@ def main() -> int:
             built = generate(spec, Path(tmp) / f"c{index}", budgets=False)
             tree, controller = built.tree, load(built.directory)
             paper_weights = weights.startswith("paper")
+            if not latency:
+                loops[weights] = loop = closed_loop(spec, tree)
+                print(f"{weights}: off the bounds u = {loop['k_p_per_s2']:.3f} e "
+                      f"{loop['k_v_per_s']:+.3f} e', closed-loop poles "
+                      f"{loop['poles_per_s'][0][0]:.3f} +- {abs(loop['poles_per_s'][0][1]):.3f}j"
+                      f" /s (time constant {loop['time_constant_s']:.2f} s)", flush=True)
             for name, plant, fields, target in flights(args.quick, latency, paper_weights):
                 if paper_weights and "noise" in name:
                     continue
@@ -114,10 +151,11 @@ def main() -> int:
                       f"(<= {1e3 * target:4.0f})  final {1e3 * row['final_error_m']:6.1f} mm"
                       f"  {'ok' if row['met'] else 'MISSED'}", flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "offset_free.json").write_text(json.dumps(rows, indent=1) + "\n")
+    section = {"rows": rows, "closed_loop": loops}
+    (OUT / "offset_free.json").write_text(json.dumps(section, indent=1) + "\n")
     results_path = OUT / "results.json"
     results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-    results["offset_free"] = rows
+    results["offset_free"] = section
     results_path.write_text(json.dumps(results, indent=1) + "\n")
     for label, *_ in CONTROLLERS:
         mine = [r for r in rows if r["controller"] == label]

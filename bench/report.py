@@ -259,7 +259,17 @@ def offset_free(s: list[Section] | Section) -> list[str]:
              mm(r.get("target_steady_m")), "met" if r.get("met") else "**missed**"]
             for r in rows_in]
     met = sum(bool(r.get("met")) for r in rows_in)
-    return [*table(["flight", "controller", "settle s", "steady RMS mm", "final mm",
+    loops = s.get("closed_loop", {}) if isinstance(s, dict) else {}
+    poles = [[name, number(c.get("k_p_per_s2"), ".3f"), number(c.get("k_v_per_s"), ".3f"),
+              f"{number(c['poles_per_s'][0][0], '.3f')} ± {abs(c['poles_per_s'][0][1]):.3f}j",
+              number(c.get("time_constant_s"), ".2f")] for name, c in loops.items()]
+    closed = ([*table(["controller", "k_p 1/s²", "k_v 1/s", "poles 1/s", "time constant s"],
+                      poles, left=1),
+               "", "The law off the bounds, u = k_p e + k_v e' in the error from a straight "
+               "reference, and the poles of that closed loop: how fast a transient decays "
+               "once no bound binds.", ""] if poles else [])
+    return [*closed,
+            *table(["flight", "controller", "settle s", "steady RMS mm", "final mm",
                     "target (steady) mm", "target"], rows, left=2),
             "", f"Targets met in {met} of {len(rows_in)} flights. Every flight in full: "
             "`build/bench/offset_free.json`; why the misses miss: "
