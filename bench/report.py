@@ -2,10 +2,11 @@
 
 Every table of that page is generated here from what the benchmarks wrote into
 results.json (bench/offline.py: "offline", bench/sweep.py: "sweep", bench/offset_free.py:
-"offset_free", bench/online_host.py: "online_host", bench/cortex_m.py: "cortex_m4",
-"cortex_m0plus" and "memory"), beside the prose that says what each benchmark measures. A
-section missing from results.json gets the line "not in this run: run `make bench`"; a
-section this script does not know is listed with its scalar fields.
+"offset_free", bench/reference_sweep.py: "reference_sweep", bench/online_host.py:
+"online_host", bench/cortex_m.py: "cortex_m4", "cortex_m0plus" and "memory"), beside the
+prose that says what each benchmark measures. A section missing from results.json gets
+the line "not in this run: run `make bench`"; a section this script does not know is
+listed with its scalar fields.
 
 The date and the machine of the run are taken from results.json where a benchmark recorded
 them; otherwise the page gives the date and machine of this script's run, and says so.
@@ -135,8 +136,8 @@ def header(results: Section, results_path: Path, today: dt.date) -> list[str]:
         + (f"; not in this run: {', '.join(f'`{k}`' for k in absent)}." if absent else "."),
         "",
         "`make bench` runs `bench/offline.py`, `bench/sweep.py`, `bench/offset_free.py`, "
-        "`bench/online_host.py` and `bench/cortex_m.py`. Each measures its part side by "
-        "side in one run, prints a table and "
+        "`bench/reference_sweep.py`, `bench/online_host.py` and `bench/cortex_m.py`. Each "
+        "measures its part side by side in one run, prints a table and "
         "writes its section of `build/bench/results.json`, every figure with its inputs "
         "and flags; this page is that file, rendered. Timings on a shared machine vary by "
         "about ±30 % between runs (empc-gen's offline figures are medians). A record of an "
@@ -274,6 +275,41 @@ def offset_free(s: list[Section] | Section) -> list[str]:
             "", f"Targets met in {met} of {len(rows_in)} flights. Every flight in full: "
             "`build/bench/offset_free.json`; why the misses miss: "
             "[tracking.md](tracking.md#measured)."]
+
+
+def reference_sweep(s: Section) -> list[str]:
+    rows_in: list[Section] = s.get("rows", [])
+    speeds = sorted({r["speed_mps"] for r in rows_in})
+    groups: dict[tuple[str, str, float], dict[float, list[Section]]] = {}
+    for r in rows_in:
+        key = (str(r["plant"]), str(r["joints"]), float(r["turn_rad"]))
+        groups.setdefault(key, {}).setdefault(r["speed_mps"], []).append(r)
+
+    def cell(flights: list[Section]) -> str:
+        steady = [f["steady_rms_m"] for f in flights]
+        lost = [f for f in flights if f["settle_time_s"] is None
+                or f["peak_error_after_start_m"] > 0.2]
+        if lost:
+            return f"lost ({max(f['peak_error_after_start_m'] for f in lost):.2f} m)"
+        marks = ("*" if any(f["reference_flagged"] for f in flights) else "") + (
+            "†" if any((f["estimate_at_bound_share"] or 0.0) > 0.01 for f in flights) else "")
+        return f"{1e3 * max(steady):.1f}{marks}"
+
+    rows = [[plant, joints, f"{turn:g}",
+             *(cell(by_speed.get(v, [])) if v in by_speed else DASH for v in speeds)]
+            for (plant, joints, turn), by_speed in sorted(groups.items())]
+    inputs = s.get("inputs", {})
+    return [*table(["plant", "joints", "turn rad", *(f"{v:g} m/s" for v in speeds)], rows,
+                   left=3),
+            "", f"steady_rms_m in mm, the worst of {len(inputs.get('seeds', []))} seeded "
+            "references per cell; \"lost\" where a flight leaves the 0.2 m band after the "
+            f"first {inputs.get('start_s', 3.0):g} s (its peak error there). \\* the "
+            "reference's own acceleration leaves the box shrunk "
+            "by the disturbance bound somewhere (`sim` names it before flying); † the "
+            "estimate sat at its bound on more than 1 % of the steady window's ticks (the "
+            "drag or wind exceeds what the law was solved for). Every flight: "
+            "`build/bench/reference_sweep.json`; what it shows: "
+            "[tracking.md](tracking.md#over-many-references)."]
 
 
 ONLINE_METHODS = {
@@ -475,6 +511,16 @@ SECTIONS: tuple[tuple[str, str, str, Renderer], ...] = (
      "steady RMS window starts 3 s after settling; each flight has its own target. The "
      "formulation and the estimator: [tracking.md](tracking.md).",
      offset_free),
+    ("reference_sweep", "The offset-free example over many references "
+     "(`bench/reference_sweep.py`)",
+     "The compiled C of `examples/paper_offset_free.toml` along random references, four "
+     "cubic segments of 5 s each at a nominal speed, the heading turning by a seeded normal "
+     "angle of the given standard deviation per segment: \"C2\" a cubic B-spline "
+     "(continuous acceleration), \"C1\" segments joined by hand (the acceleration jumps at "
+     "each joint). The vehicle starts on the reference at its velocity with the estimate "
+     "at zero. Plants: the builtin one with rotor drag 0.2 N/(m/s), a 4 m/s wind and 1 m/s "
+     "RMS gusts, and RotorPy with its drag.",
+     reference_sweep),
     ("online_host", "Host, online: ns per call (`bench/online_host.py`)",
      "Nanoseconds per call on this host, timed in C (`clock_gettime`): the generated "
      "`empc_solve` and `empc_step` (float32, `-O2`) beside DAQP's C library on the same QP "

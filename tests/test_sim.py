@@ -665,3 +665,40 @@ def test_offset_free_step_failure_keeps_the_estimate(tmp_path: Path) -> None:
         controller.step([1.0, -12.0], list(np.random.default_rng(_).uniform(-40, 40, 2)),
                         0.0, reference)
         assert np.all(np.abs(controller.state().disturbance) <= 2.5)
+
+
+# ------------------------------------------------------------ bench references
+
+
+def test_reference_sweep_references_have_the_continuity_they_claim() -> None:
+    """bench/reference_sweep.py: C2 references keep the acceleration continuous at every
+    joint, C1 ones only the velocity, and both start at the nominal speed (checked on the
+    scenario the sweep flies, against one-sided finite differences at the joints)."""
+    import importlib.util
+
+    from empc_gen.sim.flight import reference_derivative
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "reference_sweep.py"
+    module_spec = importlib.util.spec_from_file_location("bench_reference_sweep", path)
+    assert module_spec is not None and module_spec.loader is not None
+    bench = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(bench)
+    jumps = {}
+    for joints in ("C2", "C1"):
+        data = paper_dict()
+        data["scenario"].update(bench.flight_fields(3.0, 0.8, 1, joints))
+        trajectory = parse_scenario(data, "sweep").trajectory
+        velocity0 = reference_derivative(trajectory, 0.0, 1)
+        assert np.linalg.norm(velocity0) == pytest.approx(3.0, rel=0.1)
+        assert np.allclose(data["scenario"]["initial_velocity_mps"], velocity0, atol=1e-9)
+        worst = {1: 0.0, 2: 0.0}
+        for k in range(1, bench.SEGMENTS):
+            t = k * bench.SEGMENT_S
+            for order in (1, 2):
+                before = reference_derivative(trajectory, t - 1e-7, order)
+                after = reference_derivative(trajectory, t + 1e-7, order)
+                worst[order] = max(worst[order], float(np.abs(after - before).max()))
+        assert worst[1] < 1e-5
+        jumps[joints] = worst[2]
+    assert jumps["C2"] < 1e-5
+    assert jumps["C1"] > 0.05
