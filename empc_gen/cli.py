@@ -276,7 +276,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; return the exit code (0 ok, 2 user error, 3 internal solver failure)."""
+    """Run the CLI; return the exit code (0 ok, 1 a check failed, 2 user error, 3 internal
+    solver failure or out of memory)."""
     args = _parser().parse_args(argv)
     try:
         return int(args.run(args))
@@ -287,6 +288,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except EmpcError as exc:
         print(f"empc-gen: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except MemoryError:
+        print(f"empc-gen: out of memory in `{args.command}` (nothing was written; the spec "
+              "needs more memory than this machine has: [solver] max_regions bounds the "
+              "regions, the budgets the tables)", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
 
 
 if __name__ == "__main__":

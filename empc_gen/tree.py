@@ -12,11 +12,12 @@ distinct interior facets; a node splits on the hyperplane that minimises the num
 distinct laws on its larger side (then the regions on the larger side); a leaf holds one
 law. Each region is carried into the tree as a point set whose convex hull is the region
 clipped to the node's cell (its vertices, plus the crossings of the splitting plane with
-the segments between vertices on either side), so every classification is exact and no
-LP is needed. Regions without vertices (more than 6 reduced parameters, or where qhull
-failed) are carried as polytopes, the region's rows and the cell's path, and classified
-by LPs (`_LPSplitter`) under the same rule, side tolerance and tie-breaks, so they give
-the same tree.
+the segments between vertices on either side, pruned to the extreme points by
+`extreme_points`), so every classification is exact and no LP is needed. Regions without
+vertices (more than 6 reduced parameters, or where qhull failed), and tables whose point
+sets would grow past `_MAX_CROSSINGS` pairs in one clip, are carried as polytopes, the
+region's rows and the cell's path, and classified by LPs (`_LPSplitter`) under the same
+rule, side tolerance and tie-breaks, so they give the same tree.
 
 A block's output in the paper's coordinates is ``out = K rho + k + lift theta_b`` with
 ``rho = to_reduced @ theta_b``, clamped to the acceleration bounds in first-move builds.
@@ -24,7 +25,6 @@ A block's output in the paper's coordinates is ``out = K rho + k + lift theta_b`
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import struct
@@ -58,6 +58,8 @@ STATUS_UNAVAILABLE = STATUS_CODES["ERR_UNAVAILABLE"]
 STATUS_ARGUMENT = STATUS_CODES["ERR_ARGUMENT"]  # <name>_reference_window (floating builds)
 MAX_DEPTH = 64
 _SIDE_TOL = 1e-9
+_FLAT_TOL = 1e-12          # spread below this share of the widest: a flat direction
+_MAX_CROSSINGS = 1 << 20   # kept x cut point pairs of one clip before the LP path takes over
 
 
 @dataclass(frozen=True, eq=False)
@@ -318,21 +320,62 @@ def _plane_key(a: FloatArray, b: float) -> tuple[tuple[float, ...], FloatArray, 
     return key, a, b
 
 
+def extreme_points(points: FloatArray) -> FloatArray:
+    """Return the points of a set that its convex hull needs (a subset, in their order).
+
+    Qhull runs on the points in the principal axes of their spread, each scaled to unit
+    spread (an affine map, which keeps the extreme points): clipped regions are often
+    thin (singular values 1e-5 of the widest in a 1 km box), and on raw coordinates
+    qhull then fails ("wide merge", "initial simplex is flat") though the set is full
+    dimensional. Directions with less than ``_FLAT_TOL`` of the widest spread are
+    dropped (the set lies in a lower-dimensional affine subspace to that accuracy; no
+    side test of the tree can see the difference). Where qhull still fails (near-duplicate
+    crossings make merges it refuses as too wide) every point is kept: a superset is
+    always correct, since a side test reads only the extreme values. (Qhull's ``Q12``,
+    which accepts those merges, drops true vertices: on `degree = 6, reference_degree =
+    3` with the offset-free options it changed the tree, 14,663 nodes against the LP
+    path's 14,669.)
+    """
+    if len(points) <= points.shape[1] + 1:
+        return points
+    centered = points - points.mean(axis=0)
+    u, spread, _ = np.linalg.svd(centered, full_matrices=False)
+    rank = int(np.sum(spread > _FLAT_TOL * spread[0])) if spread[0] > 0 else 0
+    if rank == 0:
+        return points[:1]
+    if rank == 1:
+        return np.asarray(points[np.unique([int(np.argmin(u[:, 0])), int(np.argmax(u[:, 0]))])])
+    try:
+        return np.asarray(points[np.sort(ConvexHull(u[:, :rank]).vertices)])
+    except QhullError:
+        return points
+
+
 def _clip(points: FloatArray, a: FloatArray, b: float, keep_left: bool) -> FloatArray:
-    """Return a point set whose hull is ``hull(points)`` cut by ``a.x <= b`` (or >=)."""
+    """Return a point set whose hull is ``hull(points)`` cut by ``a.x <= b`` (or >=).
+
+    The crossings of the plane with every segment from a kept point to a cut one (a
+    superset of the clipped polytope's new vertices), pruned to the extreme points;
+    raises `_TooManyPointsError` where the pairs would pass ``_MAX_CROSSINGS``.
+    """
     s = points @ a - b
     if not keep_left:
         s = -s
     inside, outside = points[s <= 0], points[s > 0]
     s_in, s_out = s[s <= 0], s[s > 0]
     if len(outside):
+        if len(inside) * len(outside) > _MAX_CROSSINGS:
+            raise _TooManyPointsError
         t = s_in[:, None] / (s_in[:, None] - s_out[None, :])               # (in, out)
         crossings = (inside[:, None, :] + t[..., None] * (outside[None] - inside[:, None]))
         inside = np.vstack([inside, crossings.reshape(-1, points.shape[1])])
     if len(inside) > 4 * (points.shape[1] + 1) + 16:
-        with contextlib.suppress(QhullError):  # a flat set: keep the points as they are
-            inside = inside[ConvexHull(inside).vertices]
+        inside = extreme_points(inside)
     return inside
+
+
+class _TooManyPointsError(Exception):
+    """A point set of the vertex path grew past `_MAX_CROSSINGS`: classify by LPs instead."""
 
 
 def _output_rows(solution: Solution, spec: Spec, outputs: str) -> tuple[FloatArray, FloatArray]:
@@ -492,13 +535,19 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray,
                 planes[key] = plane
     P = np.array([planes[key] for key in sorted(planes)]).reshape(
         -1, regions[0].E.shape[1] + 1)
-    root: list[Any]
-    split: Any
     if with_vertices:
-        root, split = [(labels[i], vertices[i]) for i in range(len(regions))], _split_points
-    else:
-        root = [_Piece.of(labels[i], region, len(P)) for i, region in enumerate(regions)]
-        split = _LPSplitter(P, len(unique)).split
+        try:
+            return _grow(P, [(labels[i], vertices[i]) for i in range(len(regions))],
+                         _split_points, unique, with_vertices)
+        except _TooManyPointsError:
+            pass                  # the same tree by LPs, from the root
+    return _grow(P, [_Piece.of(labels[i], region, len(P)) for i, region in enumerate(regions)],
+                 _LPSplitter(P, len(unique)).split, unique, False)
+
+
+def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
+          with_vertices: bool) -> Table:
+    """Grow the tree breadth first from the root's items with one node splitter."""
     node_plane: list[int] = []
     node_next: list[int] = []
     depth = 0

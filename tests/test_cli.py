@@ -176,3 +176,22 @@ def test_exceeded_budget_is_one_line_and_writes_nothing(
     for word in words:
         assert word in message
     assert sorted(p.name for p in tmp_path.iterdir()) == ["budget.toml"]
+
+
+def test_out_of_memory_in_build_exits_3_and_writes_nothing(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        tmp_path: Path) -> None:
+    """A tree too large for the machine (the point sets of thin regions once grew to
+    4 GiB in one clip) is a resource failure: one line, exit 3, no output directory."""
+    from empc_gen import pipeline
+
+    def exhausted(*args: object, **kwargs: object) -> None:
+        raise MemoryError
+
+    monkeypatch.setattr(pipeline, "build_tree", exhausted)
+    out = tmp_path / "out"
+    assert main(["build", str(PAPER_TOML), "-o", str(out)]) == 3
+    err = capsys.readouterr().err
+    assert "out of memory in `build`" in err and "Traceback" not in err
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []

@@ -29,6 +29,7 @@ from empc_gen.tree import (
     _relabel_saturated_lp,
     build_tree,
     dumps,
+    extreme_points,
     loads,
 )
 from empc_gen.verify import realistic_thetas, uniform_thetas
@@ -282,6 +283,54 @@ def test_no_vertex_path_makes_the_vertex_paths_decisions(name: str, outputs: str
         assert np.allclose(out, expected, rtol=0, atol=1e-9 * max(1, np.abs(expected).max()))
     assert worst_error(spec, stripped, with_lps, thetas) <= 1e-9
     assert dumps(with_lps) == dumps(with_points)
+
+
+def _thin_box(extents: list[float], seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return (corners, corners + interior points) of a rotated, offset box."""
+    rng = np.random.default_rng(seed)
+    dim = len(extents)
+    signs = np.array(np.meshgrid(*[[-0.5, 0.5]] * dim)).reshape(dim, -1).T
+    rotation, _ = np.linalg.qr(rng.normal(size=(dim, dim)))
+    corners = (signs * np.array(extents)) @ rotation.T + 500.0
+    weights = rng.dirichlet(np.ones(len(corners)), size=2000)
+    cloud = np.vstack([weights @ corners, corners])
+    order = rng.permutation(len(cloud))
+    return corners, cloud[order]
+
+
+def test_extreme_points_of_thin_and_flat_sets_are_their_corners() -> None:
+    """Against the known answer: the corners of a box, hidden among 2,000 convex
+    combinations of them, rotated and offset. Thin as a clipped region of a 1 km box is
+    (1e-5 of the widest spread, where qhull on raw coordinates fails), and flat (two
+    zero extents: the corners of the 3-D box it is)."""
+    for extents in ([4000.0, 4000.0, 3000.0, 1400.0, 0.05], [4000.0, 3000.0, 1400.0, 0.0, 0.0]):
+        corners, cloud = _thin_box(extents, 7)
+        kept = extreme_points(cloud)
+        distinct = np.unique(np.round(corners, 6), axis=0)
+        found = np.unique(np.round(kept, 6), axis=0)
+        assert found.shape == distinct.shape and np.allclose(found, distinct)
+        assert len(kept) == len(distinct)
+
+
+def test_tables_too_large_for_point_sets_are_grown_by_lps_to_the_same_tree(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A clip past the crossing limit hands the table to the LP path, from the root: the
+    same tree, byte for byte (what a spec with thin 5-parameter regions relies on,
+    `degree = 6, reference_degree = 5` with [disturbance] and hull bounds, whose point
+    sets grew to 4 GiB before the vertex sets were pruned in whitened coordinates)."""
+    import empc_gen.tree as tree_module
+
+    spec = variant()
+    solution = solved(spec)
+    by_points = build_tree(solution, spec)
+    monkeypatch.setattr(tree_module, "_MAX_CROSSINGS", 4)
+    calls = []
+    grow = tree_module._grow
+    monkeypatch.setattr(tree_module, "_grow",
+                        lambda *args: calls.append(args[-1]) or grow(*args))
+    by_lps = build_tree(solution, spec)
+    assert calls[:2] == [True, False]
+    assert dumps(by_lps) == dumps(by_points)
 
 
 def test_saturated_relabelling_by_lps_matches_the_vertex_test() -> None:
