@@ -276,8 +276,10 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the CLI; return the exit code (0 ok, 1 a check failed, 2 user error, 3 internal
-    solver failure or out of memory)."""
+    """Run the CLI; return the exit code.
+
+    0 ok, 1 a check failed, 2 user error, 3 internal solver failure or out of memory.
+    """
     args = _parser().parse_args(argv)
     try:
         return int(args.run(args))
