@@ -291,9 +291,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"empc-gen: error: {exc}", file=sys.stderr)
         return EXIT_USER_ERROR
     except MemoryError:
-        print(f"empc-gen: out of memory in `{args.command}` (nothing was written; the spec "
-              "needs more memory than this machine has: [solver] max_regions bounds the "
-              "regions, the budgets the tables)", file=sys.stderr)
+        print(f"empc-gen: out of memory in `{args.command}` (the spec needs more memory "
+              "than this machine has; [solver] max_regions bounds the regions, the budgets "
+              "the tables)", file=sys.stderr)
         return EXIT_INTERNAL_ERROR
 
 
