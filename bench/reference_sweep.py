@@ -56,6 +56,8 @@ from empc_gen.tree import load as load_tree
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "paper_offset_free.toml"
 OUT = ROOT / "build" / "bench"
+# bench/offset_free.py's windy scenario (kept equal by hand: the bench scripts import nothing
+# from each other, so that each runs alone and the tests can load one by its path)
 WINDY = {"drag_coefficient": 0.2, "wind_mps": [-4.0, 0.0], "gust_rms_mps": 1.0, "seed": 1}
 SEGMENTS, SEGMENT_S, TAIL_S = 4, 5.0, 5.0
 START_S = 3.0               # the estimate's and the law's start-up transient, excluded
