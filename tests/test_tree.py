@@ -301,8 +301,8 @@ def _thin_box(extents: list[float], seed: int) -> tuple[np.ndarray, np.ndarray]:
 def test_extreme_points_of_thin_and_flat_sets_are_their_corners() -> None:
     """Against the known answer: the corners of a box, hidden among 2,000 convex
     combinations of them, rotated and offset. Thin as a clipped region of a 1 km box is
-    (1e-5 of the widest spread, where qhull on raw coordinates fails), and flat (two
-    zero extents: the corners of the 3-D box it is)."""
+    (1e-5 of the widest spread), and flat (two zero extents: the corners of the 3-D box
+    it is; qhull on these raw coordinates stops at "initial simplex is flat")."""
     for extents in ([4000.0, 4000.0, 3000.0, 1400.0, 0.05], [4000.0, 3000.0, 1400.0, 0.0, 0.0]):
         corners, cloud = _thin_box(extents, 7)
         kept = extreme_points(cloud)
