@@ -323,21 +323,24 @@ def _plane_key(a: FloatArray, b: float) -> tuple[tuple[float, ...], FloatArray, 
 def extreme_points(points: FloatArray) -> FloatArray:
     """Return the points of a set that its convex hull needs (a subset, in their order).
 
-    Qhull runs on the points in the principal axes of their spread, each scaled to unit
-    spread (an affine map, which keeps the extreme points): clipped regions are often
-    thin (singular values 1e-5 of the widest in a 1 km box), and on raw coordinates
-    qhull then fails ("wide merge", "initial simplex is flat") though the set is full
-    dimensional. Directions with less than ``_FLAT_TOL`` of the widest spread are
-    dropped (the set lies in a lower-dimensional affine subspace to that accuracy; no
-    side test of the tree can see the difference). Where qhull still fails (near-duplicate
-    crossings make merges it refuses as too wide) every point is kept: a superset is
-    always correct, since a side test reads only the extreme values. (Qhull's ``Q12``,
-    which accepts those merges, drops true vertices: on `degree = 6, reference_degree =
-    3` with the offset-free options it changed the tree, 14,663 nodes against the LP
-    path's 14,669.)
+    Qhull on the points as they are; where it fails, on the points in the principal axes
+    of their spread, each scaled to unit spread (an affine map, which keeps the extreme
+    points), with directions below ``_FLAT_TOL`` of the widest spread dropped (the set
+    lies in a lower-dimensional affine subspace to that accuracy; no side test of the
+    tree can see the difference). Clipped regions are often thin (singular values 1e-5
+    of the widest in a 1 km box) or flat, and qhull fails on one form or the other
+    ("initial simplex is flat", "wide merge"): neither form alone succeeds on every set.
+    Where both fail every point is kept: a superset is always correct, since a side test
+    reads only the extreme values. (Qhull's ``Q12``, which accepts the wide merges,
+    drops true vertices: on `degree = 6, reference_degree = 3` with the offset-free
+    options it changed the tree, 14,663 nodes against the LP path's 14,669.)
     """
     if len(points) <= points.shape[1] + 1:
         return points
+    try:
+        return np.asarray(points[ConvexHull(points).vertices])
+    except QhullError:
+        pass
     centered = points - points.mean(axis=0)
     u, spread, _ = np.linalg.svd(centered, full_matrices=False)
     rank = int(np.sum(spread > _FLAT_TOL * spread[0])) if spread[0] > 0 else 0
