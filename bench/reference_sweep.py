@@ -48,7 +48,14 @@ import numpy as np
 
 from empc_gen import generate
 from empc_gen.build import load
-from empc_gen.sim.flight import fly, metrics, reference_derivative, reference_excess
+from empc_gen.sim.flight import (
+    fly,
+    metrics,
+    reference_derivative,
+    reference_excess,
+    steady_window,
+    tracking_error,
+)
 from empc_gen.sim.scenario import parse_scenario
 from empc_gen.spec import parse_spec
 from empc_gen.tree import load as load_tree
@@ -120,14 +127,13 @@ def fly_one(job: Job) -> dict[str, Any]:
     figures = metrics(log, spec, scenario, plant)
     accel_max, excesses = reference_excess(spec, scenario)
     t = log.array("t")
-    error = np.hypot(log.array("x") - log.array("ref_x"), log.array("y") - log.array("ref_y"))
+    error = tracking_error(log)
     estimate = np.abs(np.c_[log.array("dx_est"), log.array("dy_est")])
     bound = np.array(spec.disturbance.bound_mps2 if spec.disturbance is not None else (0, 0))
     settle, t_f = figures["settle_time_s"], figures["reference_end_s"]
-    window = ((t >= settle + 3.0) & (t <= t_f - spec.mpc.horizon_s) if settle is not None
-              else np.zeros(len(t), dtype=bool))
+    window = steady_window(t, settle, t_f, spec.mpc.horizon_s)
     at_bound = np.any(estimate >= bound * (1.0 - 1e-6), axis=1)
-    after_start = (t >= START_S) & (t <= t_f - spec.mpc.horizon_s)
+    after_start = (t >= START_S) & (t < t_f - spec.mpc.horizon_s)
     joints_s = np.arange(1, SEGMENTS) * SEGMENT_S
     jumps = [np.abs(reference_derivative(scenario.trajectory, j + 1e-9, 2)
                     - reference_derivative(scenario.trajectory, j - 1e-9, 2)).max()

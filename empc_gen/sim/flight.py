@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from empc_gen import bezier
 from empc_gen.bezier import FloatArray
@@ -330,11 +331,25 @@ def _accel_bound(tree: SearchTree, theta: FloatArray, u: float) -> FloatArray:
     return tree.rounding_bound(theta, u)[tree.move]
 
 
+def tracking_error(log: FlightLog) -> FloatArray:
+    """Return the horizontal distance from the reference at every tick (m)."""
+    return np.asarray(np.hypot(log.array("x") - log.array("ref_x"),
+                               log.array("y") - log.array("ref_y")))
+
+
+def steady_window(t: FloatArray, settle_time: float | None, t_f: float,
+                  horizon: float) -> NDArray[np.bool_]:
+    """Return the ticks of steady_rms_m: from settle + 3 s to t_f - T (none if unsettled)."""
+    if settle_time is None:
+        return np.zeros(len(t), dtype=bool)
+    return np.asarray((t >= settle_time + STEADY_AFTER_SETTLE_S) & (t < t_f - horizon))
+
+
 def metrics(log: FlightLog, spec: Spec, scenario: Scenario,
             plant: str = "builtin") -> dict[str, Any]:
     """Return the flight's figures of merit (definitions in the README)."""
     t = log.array("t")
-    error = np.hypot(log.array("x") - log.array("ref_x"), log.array("y") - log.array("ref_y"))
+    error = tracking_error(log)
     t_f, horizon = scenario.trajectory.duration_s, spec.mpc.horizon_s
     # While the horizon sees only the moving reference (t < t_f - T); after that the
     # vehicle brakes for the held end point ahead of time, which end_peak_error_m reports.
@@ -348,8 +363,7 @@ def metrics(log: FlightLog, spec: Spec, scenario: Scenario,
     status = log.array("status").astype(int)
     counts = {str(k): int(v) for k, v in zip(*np.unique(status, return_counts=True),
                                              strict=True)}
-    steady = ((t >= settle_time + STEADY_AFTER_SETTLE_S) & (t < t_f - horizon)
-              if settle_time is not None else np.zeros(len(t), dtype=bool))
+    steady = steady_window(t, settle_time, t_f, horizon)
     estimate: dict[str, Any] = {}
     if "dx_est" in log.columns:
         estimate = {"disturbance_estimate_final_mps2": [float(log.array("dx_est")[-1]),
