@@ -303,7 +303,7 @@ class _Table:
             if not math.isfinite(float(item)):
                 raise self.fail(key, f"must be finite, got {value!r}")
             if positive and item <= 0:
-                raise self.fail(key, f"weights must be > 0, got {value!r}")
+                raise self.fail(key, f"every entry must be > 0, got {value!r}")
             out.append(float(item))
         return (out[0], out[1])
 

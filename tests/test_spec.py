@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import copy
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from conftest import PAPER_TOML, dump_toml, paper_dict
+from conftest import PAPER_TOML, REPO, dump_toml, paper_dict
 from empc_gen.errors import SpecError
 from empc_gen.spec import load_spec, parse_spec
 
@@ -39,6 +40,7 @@ def mutate(path: tuple[str, ...], value: Any) -> dict[str, Any]:
 
 
 DELETE = object()
+OFFSET_FREE_TOML = REPO / "examples" / "paper_offset_free.toml"
 
 # (where, new value, words the message must contain)
 BAD = [
@@ -94,6 +96,53 @@ def test_bad_spec_is_refused_with_the_field_named(
     assert message.startswith(str(file))
     for word in words:
         assert word in message
+
+
+OFFSET_FREE = [
+    (("disturbance", "bound_mps2"), [-1.0, 2.5],
+     ["[disturbance] bound_mps2", "every entry must be > 0", "-1.0"]),
+    (("disturbance", "bound_mps2"), [2.5], ["[disturbance] bound_mps2", "2 numbers"]),
+    (("disturbance", "bound_mps2"), [3.0, 2.5],
+     ["[disturbance] bound_mps2", "strictly inside", "axis x", "3.0"]),
+    (("mpc", "accel_min"), [-3.0, -2.0],
+     ["[disturbance] bound_mps2", "strictly inside", "axis y", "-2.0"]),
+    (("disturbance", "bandwidth_hz"), 6.0, ["[disturbance] bandwidth_hz", "rate_hz / 10 = 5"]),
+    (("disturbance", "bandwidth_hz"), 0.0, ["[disturbance] bandwidth_hz", "> 0"]),
+    (("disturbance", "bandwidth_hz"), DELETE, ["[disturbance] bandwidth_hz", "missing"]),
+    (("disturbance", "gain"), 1.0, ["[disturbance] gain", "unknown field"]),
+    (("mpc", "constraints"), "everywhere", ["[mpc] constraints", "hull", "'everywhere'"]),
+    (("mpc", "acceleration_cost"), "relative",
+     ["[mpc] acceleration_cost", "deviation", "'relative'"]),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "words"), OFFSET_FREE,
+                         ids=[".".join(b[0]) + f"={b[1]}" for b in OFFSET_FREE])
+def test_bad_tracking_option_is_refused_with_the_field_named(
+        tmp_path: Path, path: tuple[str, ...], value: Any, words: list[str]) -> None:
+    data = tomllib.loads(OFFSET_FREE_TOML.read_text())
+    target = data
+    for key in path[:-1]:
+        target = target[key]
+    if value is DELETE:
+        del target[path[-1]]
+    else:
+        target[path[-1]] = value
+    file = tmp_path / "bad.toml"
+    file.write_text(dump_toml(data))
+    with pytest.raises(SpecError) as info:
+        load_spec(file)
+    message = str(info.value)
+    assert "\n" not in message and message.startswith(str(file))
+    for word in words:
+        assert word in message
+
+
+def test_hull_constraints_need_no_check_points() -> None:
+    assert "check_points" not in tomllib.loads(OFFSET_FREE_TOML.read_text())["mpc"]
+    spec = load_spec(OFFSET_FREE_TOML)
+    assert spec.mpc.constraints == "hull" and spec.disturbance is not None
+    assert spec.disturbance.bound_mps2 == (2.5, 2.5)
 
 
 @pytest.mark.parametrize(("content", "words"), [
