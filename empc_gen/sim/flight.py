@@ -347,7 +347,7 @@ def steady_window(t: FloatArray, settle_time: float | None, t_f: float,
 
 def metrics(log: FlightLog, spec: Spec, scenario: Scenario,
             plant: str = "builtin") -> dict[str, Any]:
-    """Return the flight's figures of merit (definitions in the README)."""
+    """Return the flight's figures of merit (defined in docs/simulation.md)."""
     t = log.array("t")
     error = tracking_error(log)
     t_f, horizon = scenario.trajectory.duration_s, spec.mpc.horizon_s
