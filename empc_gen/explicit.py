@@ -365,13 +365,15 @@ class ClarabelQP:
                 self.prob.solve(solver=cp.CLARABEL, tol_gap_abs=tol, tol_gap_rel=tol,
                                 tol_feas=tol)
             except cp.error.SolverError as exc:
-                raise SolverError(f"QP oracle (Clarabel) failed at theta = {theta.tolist()}: "
-                                  f"{exc}") from None
+                raise SolverInternalError(f"QP oracle (Clarabel) failed at theta = "
+                                          f"{theta.tolist()}: {exc}") from None
         accepted = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) if accept_inaccurate else (cp.OPTIMAL,)
         if self.prob.status not in accepted:
-            raise SolverError(
+            # every spec the validator accepts is feasible on its whole domain
+            # (docs/formulation.md), so this is the oracle's failure, not the user's
+            raise SolverInternalError(
                 f"QP oracle failed at theta = {theta.tolist()}: {self.prob.status} (the "
-                f"solver needs a QP that is feasible on the whole parameter domain)")
+                f"QP is feasible on the whole parameter domain by construction)")
         return np.asarray(self.z.value), np.asarray(self.constraint.dual_value)
 
 
@@ -799,9 +801,9 @@ class _Explorer:
                     self._lookup(self.exact_active_set(centre))
             self.accept_thin = False
             if not self.queue:
-                raise SolverError(f"{len(holes)} uncovered piece(s) of the domain could not "
-                                  f"be assigned a critical region")
-        raise SolverError("region exploration did not converge")
+                raise SolverInternalError(f"{len(holes)} uncovered piece(s) of the domain "
+                                          f"could not be assigned a critical region")
+        raise SolverInternalError("region exploration did not converge")
 
 
 def solve_problem(problem: ReducedProblem, *, tolerance: float = 1e-8,

@@ -400,3 +400,17 @@ def test_internal_solver_failure_exits_3(monkeypatch: pytest.MonkeyPatch,
     assert cli.main(["solve", str(PAPER)]) == 3
     err = capsys.readouterr().err
     assert "internal solver failure" in err and "Unknown" in err and "Traceback" not in err
+
+
+def test_uncovered_domain_is_an_internal_failure_not_a_user_error(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """A hole the exploration cannot fill is the solver's failure: exit 3, never 2 (bad input)."""
+    from empc_gen import cli, explicit
+
+    monkeypatch.setattr(explicit._Explorer, "holes_left",
+                        lambda self: [np.zeros(self.p.G.shape[1])])
+    monkeypatch.setattr(explicit._Explorer, "_known", lambda self, centre: True)
+    assert cli.main(["solve", str(PAPER)]) == 3
+    err = capsys.readouterr().err
+    assert "internal solver failure" in err and "uncovered piece" in err
+    assert "Traceback" not in err
