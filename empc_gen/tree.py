@@ -44,7 +44,7 @@ from empc_gen.explicit import Solution
 from empc_gen.formulate import N_KNOWN, acceleration_rows
 from empc_gen.polytope import OPTIMAL, UNBOUNDED, chebyshev_ball, maximise
 from empc_gen.region import DOMAIN, KEY_DIGITS, law_key
-from empc_gen.spec import N_AXES, Spec
+from empc_gen.spec import N_AXES, Outputs, Spec
 
 IntArray = NDArray[np.int64]
 # The status codes of the generated C (<NAME>_OK, <NAME>_ERR_...), of `SearchTree.evaluate`
@@ -176,7 +176,7 @@ class SearchTree:
 
     Attributes
     ----------
-    outputs : str
+    outputs : Outputs
         "full" (out = [z, first move]: Lambda2, then the acceleration at t = 0 per axis) or
         "first_move" (out = the first move only).
     n_theta, n_z, n_out : int
@@ -196,7 +196,7 @@ class SearchTree:
     that forming it from absolute control points would cost in float32.
     """
 
-    outputs: str
+    outputs: Outputs
     n_theta: int
     n_z: int
     n_out: int
@@ -381,7 +381,8 @@ class _TooManyPointsError(Exception):
     """A point set of the vertex path grew past `_MAX_CROSSINGS`: classify by LPs instead."""
 
 
-def _output_rows(solution: Solution, spec: Spec, outputs: str) -> tuple[FloatArray, FloatArray]:
+def _output_rows(solution: Solution, spec: Spec,
+                 outputs: Outputs) -> tuple[FloatArray, FloatArray]:
     """Return (W_z, W_theta): out = W_z z + W_theta theta in the paper's coordinates."""
     mpqp = solution.mpqp
     W_z, W_t = accel_rows(spec, mpqp.n_z, mpqp.n_theta)
@@ -933,7 +934,9 @@ def loads(blob: bytes, source: str = "<bytes>") -> SearchTree:
                      to_reduced=arrays[f"b{j}.to_reduced"], lift=arrays[f"b{j}.lift"],
                      table=int(t))
             for j, t in enumerate(header["block_tables"]))
-        tree = SearchTree(outputs=str(header["outputs"]), n_theta=int(header["n_theta"]),
+        if str(header["outputs"]) not in tuple(Outputs):
+            raise bad(f"unknown outputs {header['outputs']!r}")
+        tree = SearchTree(outputs=Outputs(header["outputs"]), n_theta=int(header["n_theta"]),
                           n_z=int(header["n_z"]), n_out=int(header["n_out"]),
                           theta_lb=arrays["theta_lb"],
                           theta_ub=arrays["theta_ub"], D=arrays["D"], d=arrays["d"],
@@ -953,7 +956,7 @@ def loads(blob: bytes, source: str = "<bytes>") -> SearchTree:
 
 def _check(tree: SearchTree, bad: Any) -> None:
     """Bounds checks before any use: every index a walk or a law can follow is valid."""
-    if tree.outputs not in ("full", "first_move"):
+    if tree.outputs not in tuple(Outputs):
         raise bad(f"unknown outputs {tree.outputs!r}")
     n = tree.n_theta
     if (tree.theta_lb.shape != (n,) or tree.theta_ub.shape != (n,) or tree.D.ndim != 2

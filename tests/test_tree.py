@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import struct
 import zlib
 from pathlib import Path
@@ -152,6 +153,22 @@ def test_empc_refuses_damaged_files(built) -> None:
     older += struct.pack("<I", zlib.crc32(older))
     with pytest.raises(TreeError, match=r"older empc-gen .* rebuild it"):
         loads(bytes(older))
+
+
+def test_empc_refuses_an_unknown_outputs_kind(built) -> None:
+    _, _, tree = built
+    blob = dumps(tree)
+    start = struct.calcsize("<4sHHI")
+    (length,) = struct.unpack_from("<I", blob, 8)
+    header = json.loads(blob[start:start + length])
+    assert loads(blob).outputs == header["outputs"] == tree.outputs
+    header["outputs"] = "everything"
+    text = json.dumps(header, sort_keys=True, separators=(",", ":")).encode()
+    body = bytearray(blob[:start - 4]) + struct.pack("<I", len(text)) + text
+    body += blob[start + length:-4]
+    body += struct.pack("<I", zlib.crc32(bytes(body)))
+    with pytest.raises(TreeError, match="unknown outputs 'everything'"):
+        loads(bytes(body))
 
 
 # --- regions without vertices (more than 6 reduced parameters) --------------------------
