@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from run_info import run_info  # bench/run_info.py
 
 from empc_gen import generate, theta_from
 from empc_gen.build import load
@@ -111,6 +112,7 @@ def closed_loop(spec: Spec, tree: SearchTree, step_m: float = 0.01) -> dict[str,
 
 def main() -> int:
     """Fly every flight with both weight sets; print and write the table."""
+    info = run_info()  # the date and machine of this run, for its section
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true")
@@ -124,7 +126,7 @@ def main() -> int:
             data["codegen"].update(codegen)
             spec = parse_spec(data, source=str(EXAMPLE))
             built = generate(spec, Path(tmp) / f"c{index}", budgets=False)
-            tree, controller = built.tree, load(built.directory)
+            tree, controller = built.tree, load(built.directory, report=built.report)
             paper_weights = weights.startswith("paper")
             if not latency:
                 loops[weights] = loop = closed_loop(spec, tree)
@@ -151,7 +153,7 @@ def main() -> int:
                       f"(<= {1e3 * target:4.0f})  final {1e3 * row['final_error_m']:6.1f} mm"
                       f"  {'ok' if row['met'] else 'MISSED'}", flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
-    section = {"rows": rows, "closed_loop": loops}
+    section = {"rows": rows, "closed_loop": loops, **info}
     (OUT / "offset_free.json").write_text(json.dumps(section, indent=1) + "\n")
     results_path = OUT / "results.json"
     results = json.loads(results_path.read_text()) if results_path.is_file() else {}

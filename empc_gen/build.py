@@ -170,7 +170,8 @@ class Controller:
                        thrust=float(thrust))
 
 
-def load(directory: str | Path, *, extra_cflags: list[str] | None = None) -> Controller:
+def load(directory: str | Path, *, extra_cflags: list[str] | None = None,
+         report: dict[str, Any] | None = None) -> Controller:
     """Compile and load the controller in a build directory.
 
     Parameters
@@ -179,6 +180,9 @@ def load(directory: str | Path, *, extra_cflags: list[str] | None = None) -> Con
         A directory written by ``empc-gen build``.
     extra_cflags : list of str, optional
         Added to the strict default flags.
+    report : dict, optional
+        The build's report, as `empc_gen.generate` returned it (``BuildReport.report``);
+        read from the directory's ``report.json`` when not given.
 
     Returns
     -------
@@ -186,7 +190,8 @@ def load(directory: str | Path, *, extra_cflags: list[str] | None = None) -> Con
     """
     directory = Path(directory).resolve()  # the compile runs elsewhere: -I must be absolute
     try:
-        report = json.loads((directory / "report.json").read_text())
+        if report is None:
+            report = json.loads((directory / "report.json").read_text())
         name = str(report["name"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise BuildError(f"{directory}: not a build directory ({exc})") from None

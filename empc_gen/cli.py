@@ -147,7 +147,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         built = generate(spec, staging / "controller", solution=solution, budgets=False)
         _progress(f"compiling {built.directory.name}/ and flying {scenario.duration_s:g} s at "
                   f"{spec.codegen.rate_hz:g} Hz")
-        log = fly(spec, scenario, load(built.directory), built.tree, plant=args.plant)
+        controller = load(built.directory, report=built.report)
+        log = fly(spec, scenario, controller, built.tree, plant=args.plant)
         figures = metrics(log, spec, scenario, args.plant)
         written = write_report(log, figures, staging)
     except BaseException:

@@ -199,6 +199,21 @@ def test_under_address_and_undefined_sanitizers(tmp_path: Path, real: str) -> No
             assert np.all(accel == 0)
 
 
+def test_load_takes_the_report_generate_returned(tmp_path: Path) -> None:
+    """`load(dir, report=...)` compiles the C without reading report.json back."""
+    from empc_gen import generate
+
+    spec = variant()
+    built = generate(spec, tmp_path / "out", solution=solved(spec), budgets=False)
+    (built.directory / "report.json").unlink()
+    ctl = load(built.directory, report=built.report)
+    mpqp = solved(spec).mpqp
+    theta = realistic_thetas(spec, mpqp, 1, np.random.default_rng(1))[0]
+    status, z = ctl.solve(theta)
+    assert status == 0
+    assert np.allclose(z, daqp_solve(mpqp, theta), rtol=0, atol=1e-4 * max(1.0, abs(theta).max()))
+
+
 def test_controller_refuses_a_non_build_directory(tmp_path: Path) -> None:
     from empc_gen.errors import BuildError
 
