@@ -55,6 +55,7 @@ from typing import Any
 import jinja2
 import numpy as np
 import online_host  # bench/online_host.py: fetch_daqp, realistic_set, flight_set, first_move
+from run_info import run_info  # bench/run_info.py
 
 from empc_gen import generate
 from empc_gen.bezier import FloatArray
@@ -80,7 +81,7 @@ from empc_gen.mcu import (
     thumb_size,
     undefined_symbols,
 )
-from empc_gen.spec import load_spec
+from empc_gen.spec import load_spec, parse_spec
 from empc_gen.toolchain import SECTION_CFLAGS, STRICT_CFLAGS
 from empc_gen.tree import load as load_tree
 
@@ -172,6 +173,56 @@ def build_controllers() -> dict[str, tuple[Path, Path]]:
             raise SystemExit(f"cortex_m: {directory} has outputs {report['outputs']!r}")
         built[key] = (used, directory)
     return built
+
+
+# --- the offset-free example: its step, estimator included, by empc-gen's own count ----------
+SPEC_TRACKING = ROOT / "examples" / "paper_offset_free.toml"
+# label -> [codegen] fields changed in the example
+TRACKING_BUILDS: dict[str, dict[str, Any]] = {
+    "float32 full (the example)": {},
+    "float32 full, measurement_delay_ticks = 1": {"measurement_delay_ticks": 1},
+    "float32 first_move": {"outputs": "first_move"},
+    "fixed full": {"real": "fixed"},
+}
+
+
+def tracking_builds() -> dict[str, Any]:
+    """Build the offset-free example for cortex-m4f as `empc-gen build --target` does.
+
+    The instruction counts are the build's own (report.json ``target.instructions``:
+    ``step`` at the deepest tree walks over several yaws, estimator and delay prediction
+    included, in unicorn), the stack of ``step`` by ``-fstack-usage``.
+    """
+    rows, inputs = [], ""
+    for index, (label, codegen) in enumerate(TRACKING_BUILDS.items()):
+        data = tomllib.loads(SPEC_TRACKING.read_text())
+        data["codegen"].update(codegen)
+        spec = parse_spec(data, source=f"{SPEC_TRACKING} [{label}]")
+        try:
+            report = generate(spec, WORK / f"tracking_{index}", target="cortex-m4f",
+                              force=True).report
+        except EmpcError as exc:
+            raise SystemExit(f"cortex_m: building {label} failed: {exc}") from None
+        target = report["target"]
+        counts = target["instructions"]
+        inputs = counts["inputs"]
+        window = counts.get("reference_window")
+        rows.append({
+            "build": label, "real": report["real"], "outputs": report["outputs"],
+            "table_bytes_total": report["table_bytes_total"],
+            "flash_bytes": target["flash_bytes"],
+            "step_instructions_worst": counts["step_worst"],
+            "solve_instructions_worst": counts.get("solve_worst"),
+            "reference_window_instructions_worst": window["worst"] if window else None,
+            "step_stack_bytes": target["stack_bytes"]["functions"]["step"]["bytes"],
+            # the tracking issue's budget is for the float32 full build's step
+            "target_1500_met": (counts["step_worst"] <= TARGET_STEP_M4
+                                if (report["real"], report["outputs"]) == ("float32", "full")
+                                else None),
+        })
+    return {"rows": rows, "inputs": f"{SPEC_TRACKING.relative_to(ROOT)} with the [codegen] "
+                                    f"fields of each row; {inputs}",
+            "flags": f"{M4F.cc} {' '.join(M4F.cflags)}"}
 
 
 # --- the generated controller in emulation ------------------------------------------------
@@ -503,6 +554,7 @@ def object_sizes(directory: Path, target: Target, key: str) -> dict[str, dict[st
 
 # --- main ----------------------------------------------------------------------------------
 def main() -> None:
+    info = run_info()  # the date and machine of this run, for its section
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--points", type=int, default=None,
@@ -564,8 +616,10 @@ def main() -> None:
                for target, key in RUNS}
     firmware = {"skipped": True} if args.skip_firmware else firmware_sizes()
 
+    log("the offset-free example on cortex-m4f ...")
+    tracking = tracking_builds()
     write_results(args, points, runs, daqp, solution, solution_bytes, objects, firmware,
-                  built, time.perf_counter() - started)
+                  built, time.perf_counter() - started, tracking, info)
 
 
 def write_results(args: argparse.Namespace, points: int,
@@ -573,7 +627,7 @@ def write_results(args: argparse.Namespace, points: int,
                   daqp: dict[str, dict[str, Any]], solution: Solution,
                   naive: dict[str, Any], objects: dict[str, dict[str, dict[str, int]]],
                   firmware: dict[str, Any], built: dict[str, tuple[Path, Path]],
-                  seconds: float) -> None:
+                  seconds: float, tracking: dict[str, Any], info: dict[str, str]) -> None:
     link = f"{' '.join(LINK_FLAGS)} {' '.join(LINK_LIBS)}"
     inputs = (f"examples/paper.toml (float32) and examples/paper_fixed.toml (fixed), each "
               f"built with [codegen] outputs = full and first_move (spec copies in "
@@ -709,9 +763,10 @@ def write_results(args: argparse.Namespace, points: int,
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    results["cortex_m4"] = cortex_m4
-    results["cortex_m0plus"] = cortex_m0plus
-    results["memory"] = memory
+    results["cortex_m4"] = cortex_m4 | info
+    results["cortex_m0plus"] = cortex_m0plus | info
+    results["memory"] = memory | info
+    results["cortex_m4_tracking"] = tracking | info
     RESULTS.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
     print_table(points, runs, daqp_json, cortex_m4, cortex_m0plus, memory)
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from run_info import run_info  # bench/run_info.py
 
 from empc_gen.explicit import solve
 from empc_gen.formulate import MPQP, formulate
@@ -50,6 +51,7 @@ def time_ppopt(mpqp: MPQP, algorithm: str) -> tuple[float, int]:
 
 
 def main() -> None:
+    info = run_info()  # the date and machine of this run, for its section
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeat", type=int, default=5)
     parser.add_argument("--skip-ppopt", action="store_true")
@@ -84,7 +86,7 @@ def main() -> None:
                               offline.get("speedup_vs_ppopt_no_structure", 0.0) >= 20}
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    results["offline"] = offline
+    results["offline"] = offline | info
     RESULTS.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
     print(f"{'solver':28s} {'seconds':>10s} {'regions':>8s} {'vs empc_gen':>12s}")
     for key, (seconds, regions) in rows.items():

@@ -26,7 +26,6 @@ Usage: python bench/online_host.py [--points N] [--repeat R] [--rounds K] [--qui
 from __future__ import annotations
 
 import argparse
-import contextlib
 import importlib.metadata
 import json
 import math
@@ -42,6 +41,7 @@ from typing import Any
 import jinja2
 import numpy as np
 from numpy.typing import NDArray
+from run_info import cpu_model, run_info  # bench/run_info.py
 
 from empc_gen import generate
 from empc_gen.bezier import FloatArray
@@ -339,19 +339,14 @@ def stats(result: dict[str, Any], constrained: NDArray[np.bool_]) -> dict[str, f
 
 
 def host() -> str:
-    model = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
     version = subprocess.run([CC, "--version"], capture_output=True, text=True).stdout
-    return (f"{model}, {os.cpu_count()} cores, {platform.system()} {platform.release()}; "
+    return (f"{cpu_model()}, {os.cpu_count()} cores, {platform.system()} {platform.release()}; "
             f"{version.splitlines()[0] if version else CC}; load average at start "
             f"{os.getloadavg()[0]:.2f}")
 
 
 def main() -> None:
+    info = run_info()  # the date and machine of this run, for its section
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--points", type=int, default=None,
@@ -498,7 +493,7 @@ def main() -> None:
     }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    results["online_host"] = online
+    results["online_host"] = online | info
     RESULTS.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
 
     print(f"\nhost: {host_info}")

@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from run_info import run_info  # bench/run_info.py
 
 from empc_gen import generate
 from empc_gen.build import load
@@ -151,6 +152,7 @@ def fly_one(job: Job) -> dict[str, Any]:
 
 def main() -> int:
     """Build the example once, fly every reference, print and write the table."""
+    info = run_info()  # the date and machine of this run, for its section
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true")
@@ -188,7 +190,7 @@ def main() -> int:
     (OUT / "reference_sweep.json").write_text(json.dumps(section, indent=1) + "\n")
     results_path = OUT / "results.json"
     results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-    results["reference_sweep"] = section
+    results["reference_sweep"] = section | info
     results_path.write_text(json.dumps(results, indent=1) + "\n")
     return 0
 

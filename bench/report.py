@@ -3,13 +3,15 @@
 Every table of that page is generated here from what the benchmarks wrote into
 results.json (bench/offline.py: "offline", bench/sweep.py: "sweep", bench/offset_free.py:
 "offset_free", bench/reference_sweep.py: "reference_sweep", bench/online_host.py:
-"online_host", bench/cortex_m.py: "cortex_m4", "cortex_m0plus" and "memory"), beside the
+"online_host", bench/cortex_m.py: "cortex_m4", "cortex_m4_tracking", "cortex_m0plus" and
+"memory"), beside the
 prose that says what each benchmark measures. A section missing from results.json gets
 the line "not in this run: run `make bench`"; a section this script does not know is
 listed with its scalar fields.
 
-The date and the machine of the run are taken from results.json where a benchmark recorded
-them; otherwise the page gives the date and machine of this script's run, and says so.
+The date and the machine of the run are taken from results.json, where each benchmark
+records its own (bench/run_info.py), grouped by value; a section that recorded none is named
+as such, and without any the page gives the date and machine of this script's run.
 
 Usage: python bench/report.py [--results PATH] [--output PATH]
 """
@@ -100,19 +102,32 @@ def context(section: Section, keys: Sequence[str] = ("inputs", "flags", "note"))
     return lines
 
 
+def grouped(found: Sequence[tuple[str, str]]) -> str:
+    """``value (recorded by `a`, `b`); ...``: each distinct value once, in first-seen order."""
+    by_value: dict[str, list[str]] = {}
+    for where, value in found:
+        by_value.setdefault(value, []).append(where)
+    return "; ".join(f"{value} (recorded by {', '.join(f'`{w}`' for w in wheres)})"
+                     for value, wheres in by_value.items())
+
+
 # --- the header ----------------------------------------------------------------------------
 def header(results: Section, results_path: Path, today: dt.date) -> list[str]:
     dates = recorded(results, DATE_KEYS)
     machines = recorded(results, MACHINE_KEYS)
     if dates:
-        date_line = "; ".join(f"{value} (recorded by `{where}`)" for where, value in dates)
+        date_line = grouped(dates)
+        undated = [name for name in present(results) if name not in {w for w, _ in dates}]
+        if undated:
+            date_line += (f"; not recorded by {', '.join(f'`{n}`' for n in undated)} (run "
+                          f"before the benchmarks recorded dates)")
     else:
         written = dt.datetime.fromtimestamp(results_path.stat().st_mtime, dt.UTC)
         date_line = (f"not recorded in results.json. {today.isoformat()} is the date this "
                      f"page was generated; results.json was last written "
                      f"{written:%Y-%m-%d %H:%M} UTC")
     if machines:
-        machine_line = "; ".join(f"{value} (recorded by `{where}`)" for where, value in machines)
+        machine_line = grouped(machines)
         if len({where for where, _ in machines}) < len(present(results)):
             machine_line += ("; the other sections do not record theirs (taken to be the "
                              "same `make bench`)")
@@ -467,6 +482,17 @@ def memory(s: Section) -> list[str]:
     return lines + context(s, ("inputs", "flags"))
 
 
+def cortex_m4_tracking(s: Section) -> list[str]:
+    rows = [[r["build"], count(r["table_bytes_total"]), count(r["flash_bytes"]),
+             count(r["step_instructions_worst"]), count(r.get("solve_instructions_worst")),
+             count(r.get("reference_window_instructions_worst")), count(r["step_stack_bytes"]),
+             verdict(r["target_1500_met"]) if r["target_1500_met"] is not None else DASH]
+            for r in s["rows"]]
+    return table(["build", "table bytes", "flash bytes", "step worst", "solve worst",
+                  "reference_window worst", "step stack bytes", "step ≤ 1,500"],
+                 rows) + context(s, ("inputs", "flags"))
+
+
 def generic(s: Section | Sequence[Any]) -> list[str]:
     if not isinstance(s, dict):
         return [f"{len(s)} entries (not rendered: bench/report.py does not know this "
@@ -497,7 +523,8 @@ SECTIONS: tuple[tuple[str, str, str, Renderer], ...] = (
      "points. Beside it, PPOPT's combinatorial algorithm on one axis only: the x block of "
      "the same mpQP (its own parameters, no structure reductions), in a subprocess with a "
      "time limit; past the limit the entry says skipped. empc-gen's seconds are for both "
-     "axes with the reductions on. \"Reduced parameters\" is the dimension of each block "
+     "axes with the reductions on, the median of 5 solves where one takes under 10 s "
+     "(PPOPT's one run). \"Reduced parameters\" is the dimension of each block "
      "problem after the invariant directions are removed.",
      sweep),
     ("offset_free", "Offset-free tracking in flight (`bench/offset_free.py`)",
@@ -549,6 +576,17 @@ SECTIONS: tuple[tuple[str, str, str, Renderer], ...] = (
      "(float32, full build, flatness included). Design figures of the builds: "
      "[targets.md](targets.md).",
      cortex_m4),
+    ("cortex_m4_tracking", "Cortex-M4F: the offset-free example's builds (`bench/cortex_m.py`)",
+     "`examples/paper_offset_free.toml` built for cortex-m4f as `empc-gen build --target "
+     "cortex-m4f` builds it: the instruction counts are the build's own (`report.json` "
+     "`target.instructions`: `step` at the tree's deepest walks over several yaws, the "
+     "estimator and the delay prediction included; `reference_window` at its worst of "
+     "inside a segment, across a boundary, across the end and past it), the stack of `step` "
+     "by `-fstack-usage`. The tracking issue's target: `step` of the float32 full build ≤ "
+     "1,500 instructions, tables ≤ 6 KB full and ≤ 2 KB first move. With one tick of "
+     "measurement delay declared, the prediction over the delayed tick costs about 36 "
+     "instructions more ([tracking.md](tracking.md)).",
+     cortex_m4_tracking),
     ("cortex_m0plus", "Cortex-M0+: instructions per call (`bench/cortex_m.py`)",
      "The fixed-point builds on ARMv6-M (no FPU, no 32 × 32 → 64 multiply), counted as for "
      "M4F; the first-move build is the M0+ firmware's ([fixed_point.md](fixed_point.md)).",

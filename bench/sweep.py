@@ -3,7 +3,8 @@
 Each spec of SPECS (one field at a time around examples/paper.toml, plus a few combined
 corners) is timed alone, sequentially in this process, by the row function of
 `empc_gen.sweep` (solve, the exact facet certificate run afresh, the worst error against
-DAQP at 2000 points). Beside it, PPOPT's combinatorial algorithm on ONE axis: the x block
+DAQP at 2000 points), its solve repeated to a median of REPEATS where one takes under
+REPEAT_BELOW_S. Beside it, PPOPT's combinatorial algorithm on ONE axis: the x block
 of the same mpQP (its z, its parameters [Lam0_x..., lam_x0, lam_x1], its constraint rows,
 its domain rows; no structure reductions), in a subprocess with a time limit (default
 600 s, the subprocess's start included; past it the entry says "skipped", and the larger
@@ -26,7 +27,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from run_info import run_info  # bench/run_info.py
 
+from empc_gen.explicit import solve
 from empc_gen.formulate import MPQP, formulate
 from empc_gen.spec import parse_spec
 from empc_gen.sweep import Row, apply, combination, compute_row
@@ -38,6 +41,8 @@ RESULTS = OUT / "results.json"
 POINTS = 2000
 PPOPT_LIMIT_S = 600.0
 FAST_S = 60.0  # "the largest spec that solves within a minute"
+REPEATS = 5  # solves per spec that solves within REPEAT_BELOW_S; solve_seconds is the median
+REPEAT_BELOW_S = 10.0
 
 ASYM = {"mpc.accel_min": [-2.0, -5.0], "mpc.accel_max": [4.0, 1.0]}
 WEIGHTS = {"mpc.P": [3.0, 0.5], "mpc.Q": [0.5, 2.0], "mpc.R": [1.0, 4.0]}
@@ -81,6 +86,23 @@ def base_document() -> dict[str, Any]:
 def spec_mpqp(name: str) -> MPQP:
     data = apply(base_document(), combination(SPECS[name]).settings)
     return formulate(parse_spec(data, source=f"{PAPER} [{name}]"))
+
+
+def repeated_solve(name: str, first_s: float) -> dict[str, Any]:
+    """Solve the spec REPEATS - 1 more times; return the median of all as solve_seconds.
+
+    One solve of a tenth of a second varies by 2-3x on this shared machine (the run of
+    2026-12-17 timed `degree=8` at 0.219 s, then 0.073-0.077 s seven times in a row), so
+    sub-second figures are medians, as in bench/offline.py. PPOPT runs once: its times
+    are seconds, where the same noise is a smaller part.
+    """
+    mpqp = spec_mpqp(name)
+    runs = [first_s]
+    for _ in range(REPEATS - 1):
+        start = time.perf_counter()
+        solve(mpqp)
+        runs.append(time.perf_counter() - start)
+    return {"solve_seconds": float(np.median(runs)), "solve_seconds_runs": runs}
 
 
 def axis_mpqp(mpqp: MPQP, axis: str = "x") -> MPQP:
@@ -280,6 +302,7 @@ def print_summary(summary: dict[str, Any]) -> None:
 
 
 def main() -> None:
+    info = run_info()  # the date and machine of this run, for its section
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help=f"only {', '.join(QUICK)}")
@@ -301,6 +324,9 @@ def main() -> None:
         print(f"{name}: ...", file=sys.stderr, flush=True)
         row, _ = compute_row(base, combination(settings), source=str(PAPER.relative_to(ROOT)),
                              points=POINTS)
+        row_json = row.to_json()
+        if row.ok and row.solve_seconds is not None and row.solve_seconds <= REPEAT_BELOW_S:
+            row_json |= repeated_solve(name, row.solve_seconds)
         ppopt: dict[str, Any] = {}
         if not args.skip_ppopt:
             field = next(iter(settings), None) if len(settings) == 1 else None
@@ -313,9 +339,9 @@ def main() -> None:
                 ppopt = run_ppopt(name, args.ppopt_limit)
                 if "skipped" in ppopt and field in MONOTONE:
                     over_limit[field] = float(settings[field])
-        entries.append({"name": name, "settings": settings, "row": row.to_json(),
+        entries.append({"name": name, "settings": settings, "row": row_json,
                         "ppopt": ppopt})
-        report(row, ppopt)
+        report(row, row_json, ppopt)
     OUT.mkdir(parents=True, exist_ok=True)
     summary = summarise(entries)
     solvers = next((e["ppopt"]["solvers"] for e in entries if "solvers" in e["ppopt"]), None)
@@ -330,7 +356,7 @@ def main() -> None:
     }
     (OUT / "sweep.json").write_text(json.dumps(document, indent=2, sort_keys=True) + "\n")
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    results["sweep"] = document
+    results["sweep"] = document | info
     RESULTS.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n")
     for field in ("mpc.check_points", "mpc.degree"):
         members = family(entries, field)
@@ -345,9 +371,11 @@ def main() -> None:
           f"{RESULTS.relative_to(ROOT)} (section sweep), build/bench/sweep_*.png")
 
 
-def report(row: Row, ppopt: dict[str, Any]) -> None:
+def report(row: Row, row_json: dict[str, Any], ppopt: dict[str, Any]) -> None:
+    runs = len(row_json.get("solve_seconds_runs", ())) or 1
     ours = (f"error after {row.row_seconds:.1f} s: {row.error}" if row.error is not None else
-            f"{row.regions} regions, {row.solve_seconds:.3f} s, {row.status}")
+            f"{row.regions} regions, {row_json['solve_seconds']:.3f} s "
+            f"({'median of ' + str(runs) if runs > 1 else 'one solve'}), {row.status}")
     theirs = (f"PPOPT {ppopt['seconds']:.2f} s, {ppopt['regions']} regions" if "seconds" in ppopt
               else ppopt.get("skipped") or ppopt.get("error") or "")
     print(f"  {ours}; {theirs}", file=sys.stderr, flush=True)

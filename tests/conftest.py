@@ -6,8 +6,11 @@ from __future__ import annotations
 import copy
 import dataclasses
 import hashlib
+import importlib.util
+import sys
 import tomllib
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import daqp
@@ -20,6 +23,20 @@ from empc_gen.spec import Spec, parse_spec
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_TOML = REPO / "examples" / "paper.toml"
+
+
+def load_bench(name: str) -> ModuleType:
+    """Import ``bench/<name>.py`` as a module, with bench/ on the path for its own imports."""
+    path = REPO / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(path.parent))
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(path.parent))
+    return module
 
 
 def paper_dict() -> dict[str, Any]:

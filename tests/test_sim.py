@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_TOML, dump_toml, paper_dict, solved
+from conftest import PAPER_TOML, dump_toml, load_bench, paper_dict, solved
 from empc_gen.build import load
 from empc_gen.cli import main
 from empc_gen.emit import render_files, write_directory
@@ -674,15 +674,10 @@ def test_reference_sweep_references_have_the_continuity_they_claim() -> None:
     """bench/reference_sweep.py: C2 references keep the acceleration continuous at every
     joint, C1 ones only the velocity, and both start at the nominal speed (checked on the
     scenario the sweep flies, against one-sided finite differences at the joints)."""
-    import importlib.util
 
     from empc_gen.sim.flight import reference_derivative
 
-    path = Path(__file__).resolve().parents[1] / "bench" / "reference_sweep.py"
-    module_spec = importlib.util.spec_from_file_location("bench_reference_sweep", path)
-    assert module_spec is not None and module_spec.loader is not None
-    bench = importlib.util.module_from_spec(module_spec)
-    module_spec.loader.exec_module(bench)
+    bench = load_bench("reference_sweep")
     jumps = {}
     for joints in ("C2", "C1"):
         data = paper_dict()

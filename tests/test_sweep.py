@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import sys
 from collections.abc import Iterator
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import pytest
 
-from conftest import PAPER_TOML, REPO, dump_toml, paper_dict
+from conftest import PAPER_TOML, dump_toml, load_bench, paper_dict
 from empc_gen.cli import main
 from empc_gen.errors import EmpcError
 from empc_gen.explicit import solve
@@ -29,16 +27,7 @@ from empc_gen.sweep import (
     split_values,
 )
 
-
-def _bench_module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("bench_sweep", REPO / "bench" / "sweep.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-BENCH = _bench_module()
+BENCH = load_bench("sweep")
 
 
 # ----------------------------------------------------------------------------- parser
