@@ -214,19 +214,23 @@ def sweep(s: Section) -> list[str]:
         else:
             theirs = [str(p.get("skipped") or p.get("error") or DASH), DASH]
             rel = DASH
+        tree = r.get("tree") or {}
         if ok:
             ours = [count(r.get("regions")), ", ".join(count(v) for v in per) or DASH,
                     count(r.get("laws")), ", ".join(str(v) for v in params) or DASH,
                     number(r.get("solve_seconds"), ".3f"), count(r.get("holes")),
-                    number(r.get("worst_rel_error"), ".1e")]
+                    number(r.get("worst_rel_error"), ".1e"),
+                    *[count(tree.get(k)) if tree else DASH
+                      for k in ("nodes", "depth", "table_bytes")]]
         else:
-            ours = ["error", *[""] * 6]
+            ours = ["error", *[""] * 9]
             errors.append(f"- `{entry.get('name')}`: {r.get('error')}")
         if "error" in p:
             errors.append(f"- `{entry.get('name')}` (PPOPT): {p['error']}")
         rows.append([f"`{entry.get('name')}`", *ours, *theirs, rel])
     lines = table(["spec", "regions", "per axis", "laws", "reduced parameters",
-                   "empc-gen s", "holes", "worst error vs DAQP", "PPOPT s",
+                   "empc-gen s", "holes", "worst error vs DAQP", "tree nodes", "depth",
+                   "table bytes", "PPOPT s",
                    "PPOPT regions (x axis)", "PPOPT / empc-gen"], rows)
     if errors:
         lines += ["", "Failures:", "", *errors]
@@ -238,11 +242,15 @@ def sweep(s: Section) -> list[str]:
             ours, theirs = summary.get("ours_total_s", 0.0), summary.get("ppopt_total_s", 0.0)
             lines[-1] += (f" Over the {summary['both_solved']} specs both solved: empc-gen "
                           f"{ours:.2f} s (both axes), PPOPT {theirs:.2f} s (one axis), "
-                          f"{ratio(theirs / ours) if ours else DASH}.")
+                          f"{ratio(theirs / ours) if ours else DASH} (target 10×: "
+                          f"{verdict(theirs >= 10 * ours) if ours else verdict(None)}).")
         above = summary.get("ratio_over_ppopt_above_1s", {})
         if above:
-            lines[-1] += " Where PPOPT took over 1 s: " + ", ".join(
-                f"`{name}` {ratio(v)}" for name, v in above.items()) + "."
+            short = [name for name, v in above.items() if v < 10]
+            lines[-1] += (" Where PPOPT took over 1 s: " + ", ".join(
+                f"`{name}` {ratio(v)}" for name, v in above.items())
+                + f" (target 10× on each: {verdict(not short)}"
+                + (f", short on {', '.join(f'`{n}`' for n in short)}" if short else "") + ").")
         fits = summary.get("exponents", {})
         if fits:
             lines += ["", "Growth, as the log-log slope of each figure against the field "
@@ -525,7 +533,13 @@ SECTIONS: tuple[tuple[str, str, str, Renderer], ...] = (
      "time limit; past the limit the entry says skipped. empc-gen's seconds are for both "
      "axes with the reductions on, the median of 5 solves where one takes under 10 s "
      "(PPOPT's one run). \"Reduced parameters\" is the dimension of each block "
-     "problem after the invariant directions are removed.",
+     "problem after the invariant directions are removed. Tree nodes, depth and table bytes "
+     "(float32, all blocks) are those of `empc-gen sweep --build`, for the specs whose "
+     "blocks have at most 1,000 regions each (– for the others). PPOPT's LP backend is "
+     "glpk, its default and the fastest of those installed: with Gurobi's LPs the paper's "
+     "axis took 0.87 s against 0.17 s and `degree=6` 2.39 s against 0.48 s (2026-12-17, "
+     "this machine); PPOPT 1.6.12 has no DAQP LP backend, and its QP backend (Gurobi, "
+     "quadprog, DAQP) changed nothing.",
      sweep),
     ("offset_free", "Offset-free tracking in flight (`bench/offset_free.py`)",
      "Flies `examples/paper_offset_free.toml` (its weights, Q = 4, R = 1) and the same spec "

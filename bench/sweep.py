@@ -4,13 +4,15 @@ Each spec of SPECS (one field at a time around examples/paper.toml, plus a few c
 corners) is timed alone, sequentially in this process, by the row function of
 `empc_gen.sweep` (solve, the exact facet certificate run afresh, the worst error against
 DAQP at 2000 points), its solve repeated to a median of REPEATS where one takes under
-REPEAT_BELOW_S. Beside it, PPOPT's combinatorial algorithm on ONE axis: the x block
-of the same mpQP (its z, its parameters [Lam0_x..., lam_x0, lam_x1], its constraint rows,
-its domain rows; no structure reductions), in a subprocess with a time limit (default
-600 s, the subprocess's start included; past it the entry says "skipped", and the larger
-values of check_points or degree are not run). Writes build/bench/sweep.json, the "sweep"
-section of build/bench/results.json and build/bench/sweep_{check_points,degree}.png, and
-prints a table, totals, ratios, fitted exponents and the largest spec solved within 60 s.
+REPEAT_BELOW_S, and where no block has more than TREE_MAX_REGIONS regions the search tree
+and C tables built as `empc-gen sweep --build` does (nodes, depth, table bytes). Beside it,
+PPOPT's combinatorial algorithm on ONE axis: the x block of the same mpQP (its z, its
+parameters [Lam0_x..., lam_x0, lam_x1], its constraint rows, its domain rows; no structure
+reductions), in a subprocess with a time limit (default 600 s, the subprocess's start
+included; past it the entry says "skipped", and the larger values of check_points or degree
+are not run). Writes build/bench/sweep.json, the "sweep" section of build/bench/results.json
+and build/bench/sweep_{check_points,degree}.png, and prints a table, totals, ratios, fitted
+exponents and the largest spec solved within 60 s.
 
 Usage: python bench/sweep.py [--quick] [--only NAME ...] [--skip-ppopt] [--ppopt-limit S]
 """
@@ -18,6 +20,7 @@ Usage: python bench/sweep.py [--quick] [--only NAME ...] [--skip-ppopt] [--ppopt
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import subprocess
 import sys
@@ -43,6 +46,7 @@ PPOPT_LIMIT_S = 600.0
 FAST_S = 60.0  # "the largest spec that solves within a minute"
 REPEATS = 5  # solves per spec that solves within REPEAT_BELOW_S; solve_seconds is the median
 REPEAT_BELOW_S = 10.0
+TREE_MAX_REGIONS = 1000  # trees (nodes, depth, bytes) for specs whose blocks have at most this
 
 ASYM = {"mpc.accel_min": [-2.0, -5.0], "mpc.accel_max": [4.0, 1.0]}
 WEIGHTS = {"mpc.P": [3.0, 0.5], "mpc.Q": [0.5, 2.0], "mpc.R": [1.0, 4.0]}
@@ -103,6 +107,17 @@ def repeated_solve(name: str, first_s: float) -> dict[str, Any]:
         solve(mpqp)
         runs.append(time.perf_counter() - start)
     return {"solve_seconds": float(np.median(runs)), "solve_seconds_runs": runs}
+
+
+def tree_figures(base: dict[str, Any], settings: dict[str, Any]) -> dict[str, Any]:
+    """Build the spec's search tree and C tables (`empc-gen sweep --build`'s row); time it."""
+    start = time.perf_counter()
+    built, _ = compute_row(base, combination(settings), source=str(PAPER.relative_to(ROOT)),
+                           points=2, build=True)
+    seconds = time.perf_counter() - start
+    if built.tree is None:
+        return {"tree_error": built.error}
+    return {"tree": dataclasses.asdict(built.tree), "tree_row_seconds": seconds}
 
 
 def axis_mpqp(mpqp: MPQP, axis: str = "x") -> MPQP:
@@ -327,6 +342,8 @@ def main() -> None:
         row_json = row.to_json()
         if row.ok and row.solve_seconds is not None and row.solve_seconds <= REPEAT_BELOW_S:
             row_json |= repeated_solve(name, row.solve_seconds)
+        if row.ok and max(row.regions_per_problem) <= TREE_MAX_REGIONS:
+            row_json |= tree_figures(base, settings)
         ppopt: dict[str, Any] = {}
         if not args.skip_ppopt:
             field = next(iter(settings), None) if len(settings) == 1 else None
