@@ -572,7 +572,15 @@ def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
             continue
         if level >= MAX_DEPTH:
             raise TreeError(f"search tree deeper than {MAX_DEPTH} levels")
-        p, left, right = split(P, items, distinct, level)
+        try:
+            p, left, right = split(P, items, distinct, level)
+        except TreeError:
+            solid = _drop_flat(P, items) if with_vertices else None
+            if solid is None:
+                raise
+            queue[head - 1] = (node, level, solid)   # the same node, without the flat pieces
+            head -= 1
+            continue
         used_planes.setdefault(p, len(used_planes))
         node_plane[node] = used_planes[p]
         node_next[node] = len(node_plane)
@@ -583,6 +591,27 @@ def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
     kept = np.array([P[p] for p, _ in sorted(used_planes.items(), key=lambda kv: kv[1])])
     return Table(planes=kept.reshape(-1, P.shape[1]), node_plane=np.array(node_plane),
                  node_next=np.array(node_next), laws=np.array(unique), depth=depth)
+
+
+def _drop_flat(P: FloatArray, items: list[tuple[int, FloatArray]]) -> list[
+        tuple[int, FloatArray]] | None:
+    """Return the items without the flat ones, or None where none is flat.
+
+    A piece of a region clipped to a cell is flat when it fits in the band of one
+    candidate plane p: its extent along p's normal is at most twice the side tolerance,
+    ``2 _SIDE_TOL max(1, |b_p|)`` (a region that reaches the cell only along a face, or
+    one thinner than that). The side test cannot place it clearly on either side of p, so
+    no plane may split it off from its neighbours (in ``horizon_s = 0.2, theta_box =
+    1e5``: a face 4.3e-9 thick beside a band of 3.7e-9). Only there, where no plane splits
+    the node, are the flat pieces dropped: the cell's other pieces cover it up to the
+    band, and the law there is the neighbour's, within the law's variation across the
+    band (docs/solver.md, "Thin regions").
+    """
+    A, b = P[:, :-1], P[:, -1]
+    band = 2.0 * _SIDE_TOL * np.maximum(1.0, np.abs(b))
+    kept = [(law, pts) for law, pts in items
+            if not np.any(np.ptp(pts @ A.T, axis=0) <= band)]
+    return kept if len(kept) < len(items) else None
 
 
 def _no_split(items: list[Any], distinct: set[int], level: int) -> TreeError:

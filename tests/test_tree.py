@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import VARIANT_SPECS, dump_toml, paper_dict, solved, variant
+from conftest import VARIANT_SPECS, daqp_solve, dump_toml, paper_dict, solved, variant
 from empc_gen.build import load
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import TreeError
 from empc_gen.explicit import Solution
 from empc_gen.formulate import acceleration_rows, control_points, theta_from
 from empc_gen.polytope import VERTEX_DIM_LIMIT
-from empc_gen.spec import Spec, load_spec
+from empc_gen.spec import Spec, load_spec, parse_spec
 from empc_gen.tree import (
     FORMAT_VERSION,
     STATUS_DOMAIN,
@@ -300,6 +300,36 @@ def test_no_vertex_path_makes_the_vertex_paths_decisions(name: str, outputs: str
         assert np.allclose(out, expected, rtol=0, atol=1e-9 * max(1, np.abs(expected).max()))
     assert worst_error(spec, stripped, with_lps, thetas) <= 1e-9
     assert dumps(with_lps) == dumps(with_points)
+
+
+def test_a_region_thinner_than_the_side_tolerance_does_not_stop_the_tree() -> None:
+    """horizon 0.2 s in a 100 km box: a region reaches a tree cell only along a face.
+
+    Its piece there is 4.3e-9 thick beside a side band of 3.7e-9, and the tree used to
+    stop ("no hyperplane separates the 2 regions of a tree node"). With flat pieces
+    dropped where no plane splits a node, every region's own law is still the leaf's at
+    points through each region, and the tree equals DAQP at random theta.
+    """
+    data = paper_dict()
+    data["mpc"]["horizon_s"] = 0.2
+    data["domain"]["theta_box"] = 1e5
+    spec = parse_spec(data, source="thin")
+    solution = solved(spec)
+    tree = build_tree(solution, spec)
+    table = tree.tables[0]
+    for region, cell in zip(solution.solutions[0].regions, table.cells, strict=True):
+        vertices = np.asarray(region.vertices)
+        for w in (0.0, 0.5, 0.99):
+            for x in np.asarray(region.center) + w * (vertices - region.center):
+                assert np.array_equal(table.laws[table.leaf(x)], cell.law)
+    rng = np.random.default_rng(4)
+    thetas = np.vstack([uniform_thetas(solution.mpqp, 300, rng),
+                        realistic_thetas(spec, solution.mpqp, 300, rng)])
+    for theta in thetas:
+        status, out = tree.evaluate(theta)
+        exact = daqp_solve(solution.mpqp, theta)
+        assert status == 0
+        assert np.abs(out[:tree.n_z] - exact).max() <= 1e-8 * max(1.0, np.abs(theta).max())
 
 
 def _thin_box(extents: list[float], seed: int) -> tuple[np.ndarray, np.ndarray]:
