@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import json
 import subprocess
 import sys
@@ -46,7 +47,7 @@ PPOPT_LIMIT_S = 600.0
 FAST_S = 60.0  # "the largest spec that solves within a minute"
 REPEATS = 5  # solves per spec that solves within REPEAT_BELOW_S; solve_seconds is the median
 REPEAT_BELOW_S = 10.0
-TREE_MAX_REGIONS = 1000  # trees (nodes, depth, bytes) for specs whose blocks have at most this
+TREE_MAX_REGIONS = 400  # trees (nodes, depth, bytes) for specs whose blocks have at most this
 
 ASYM = {"mpc.accel_min": [-2.0, -5.0], "mpc.accel_max": [4.0, 1.0]}
 WEIGHTS = {"mpc.P": [3.0, 0.5], "mpc.Q": [0.5, 2.0], "mpc.R": [1.0, 4.0]}
@@ -98,11 +99,16 @@ def repeated_solve(name: str, first_s: float) -> dict[str, Any]:
     One solve of a tenth of a second varies by 2-3x on this shared machine (the run of
     2026-12-17 timed `degree=8` at 0.219 s, then 0.073-0.077 s seven times in a row), so
     sub-second figures are medians, as in bench/offline.py. PPOPT runs once: its times
-    are seconds, where the same noise is a smaller part.
+    are seconds, where the same noise is a smaller part. Each solve starts after a
+    garbage collection: PPOPT runs in a fresh subprocess, while these share one, and a
+    solve of `degree=5,check_points=8` right after `degree=6,check_points=12` took 0.31 s
+    against 0.16 s after `gc.collect()` (the collector scanning the previous solve's
+    cyclic garbage).
     """
     mpqp = spec_mpqp(name)
     runs = [first_s]
     for _ in range(REPEATS - 1):
+        gc.collect()
         start = time.perf_counter()
         solve(mpqp)
         runs.append(time.perf_counter() - start)
@@ -337,6 +343,7 @@ def main() -> None:
     for name in names:
         settings = SPECS[name]
         print(f"{name}: ...", file=sys.stderr, flush=True)
+        gc.collect()  # timed alone: not paying for the previous spec's garbage (see repeated_solve)
         row, _ = compute_row(base, combination(settings), source=str(PAPER.relative_to(ROOT)),
                              points=POINTS)
         row_json = row.to_json()
