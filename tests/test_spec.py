@@ -27,8 +27,10 @@ def test_paper_spec_has_the_papers_numbers() -> None:
         spec.name = "other"  # type: ignore[misc]
 
 
-def mutate(path: tuple[str, ...], value: Any) -> dict[str, Any]:
-    data = copy.deepcopy(paper_dict())
+def mutate(path: tuple[str, ...], value: Any, base: dict[str, Any] | None = None) -> dict[
+        str, Any]:
+    """Return the base spec (the paper's by default) with one field set or deleted."""
+    data = copy.deepcopy(base if base is not None else paper_dict())
     target = data
     for key in path[:-1]:
         target = target[key]
@@ -120,14 +122,7 @@ OFFSET_FREE = [
                          ids=[".".join(b[0]) + f"={b[1]}" for b in OFFSET_FREE])
 def test_bad_tracking_option_is_refused_with_the_field_named(
         tmp_path: Path, path: tuple[str, ...], value: Any, words: list[str]) -> None:
-    data = tomllib.loads(OFFSET_FREE_TOML.read_text())
-    target = data
-    for key in path[:-1]:
-        target = target[key]
-    if value is DELETE:
-        del target[path[-1]]
-    else:
-        target[path[-1]] = value
+    data = mutate(path, value, tomllib.loads(OFFSET_FREE_TOML.read_text()))
     file = tmp_path / "bad.toml"
     file.write_text(dump_toml(data))
     with pytest.raises(SpecError) as info:
