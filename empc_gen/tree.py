@@ -605,7 +605,7 @@ def _drop_flat(P: FloatArray, items: list[tuple[int, FloatArray]]) -> list[
     1e5``: a face 4.3e-9 thick beside a band of 3.7e-9). Only there, where no plane splits
     the node, are the flat pieces dropped: the cell's other pieces cover it up to the
     band, and the law there is the neighbour's, within the law's variation across the
-    band (docs/solver.md, "Thin regions").
+    band (docs/solver.md, "Tolerances and thin regions").
     """
     A, b = P[:, :-1], P[:, -1]
     band = 2.0 * _SIDE_TOL * np.maximum(1.0, np.abs(b))
@@ -985,8 +985,6 @@ def loads(blob: bytes, source: str = "<bytes>") -> SearchTree:
 
 def _check(tree: SearchTree, bad: Any) -> None:
     """Bounds checks before any use: every index a walk or a law can follow is valid."""
-    if tree.outputs not in tuple(Outputs):
-        raise bad(f"unknown outputs {tree.outputs!r}")
     n = tree.n_theta
     if (tree.theta_lb.shape != (n,) or tree.theta_ub.shape != (n,) or tree.D.ndim != 2
             or tree.D.shape != (len(tree.d), n) or tree.d.ndim != 1
