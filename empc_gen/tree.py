@@ -28,8 +28,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import struct
+import time
 import zlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -435,7 +436,8 @@ def _block_laws(solution: Solution, spec: Spec) -> Iterator[
         yield block, keys.index(key), rows, laws, Wz_b @ block.lift + Wt_b
 
 
-def build_tree(solution: Solution, spec: Spec) -> SearchTree:
+def build_tree(solution: Solution, spec: Spec, *,
+               progress: Callable[[str], None] | None = None) -> SearchTree:
     """Build the search trees of a solution for the spec's ``[codegen] outputs``.
 
     Parameters
@@ -445,6 +447,8 @@ def build_tree(solution: Solution, spec: Spec) -> SearchTree:
         classified by their point sets, regions without by LPs (slower, same tree).
     spec : Spec
         Gives the outputs kind and, for first-move builds, the acceleration bounds.
+    progress : callable, optional
+        Receives a line about once a second while a tree grows (nodes, depth, open cells).
 
     Returns
     -------
@@ -462,7 +466,7 @@ def build_tree(solution: Solution, spec: Spec) -> SearchTree:
     for block, table_index, rows, laws, lift in _block_laws(solution, spec):
         if table_index == len(tables):
             regions = solution.solutions[block.problem].regions
-            table = _build_table(regions, laws, lo[rows], hi[rows])
+            table = _build_table(regions, laws, lo[rows], hi[rows], progress)
             tables.append(dataclasses.replace(table, cells=tuple(
                 Cell(E=r.E, e=r.e, law=law) for r, law in zip(regions, laws, strict=True))))
         blocks.append(BlockMap(theta_index=np.array(block.theta_index), out_index=np.array(rows),
@@ -500,8 +504,8 @@ def _relabel_saturated(laws: list[int], unique: list[FloatArray], vertices: list
     return out
 
 
-def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray,
-                 hi: FloatArray) -> Table:
+def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: FloatArray,
+                 progress: Callable[[str], None] | None = None) -> Table:
     """Return the table of one block problem: its distinct laws and search tree.
 
     With every region's vertices the regions are carried as point sets (`_split_points`);
@@ -542,15 +546,16 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray,
     if with_vertices:
         try:
             return _grow(P, [(labels[i], vertices[i]) for i in range(len(regions))],
-                         _split_points, unique, with_vertices)
+                         _split_points, unique, with_vertices, progress)
         except _TooManyPointsError:
-            pass                  # the same tree by LPs, from the root
+            if progress:          # the same tree by LPs, from the root
+                progress("  tree: point sets past their limit; growing it again by LPs")
     return _grow(P, [_Piece.of(labels[i], region, len(P)) for i, region in enumerate(regions)],
-                 _LPSplitter(P, len(unique)).split, unique, False)
+                 _LPSplitter(P, len(unique)).split, unique, False, progress)
 
 
 def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
-          with_vertices: bool) -> Table:
+          with_vertices: bool, progress: Callable[[str], None] | None = None) -> Table:
     """Grow the tree breadth first from the root's items with one node splitter."""
     node_plane: list[int] = []
     node_next: list[int] = []
@@ -562,9 +567,14 @@ def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
     node_plane.append(-1)
     node_next.append(0)
     head = 0
+    last = time.monotonic()
     while head < len(queue):
         node, level, items = queue[head]
         head += 1
+        if progress and time.monotonic() - last > 1.0:
+            last = time.monotonic()
+            progress(f"  tree: {len(node_plane)} nodes, depth {level}, "
+                     f"{len(queue) - head + 1} cells open")
         distinct = {item[0] if with_vertices else item.label for item in items}
         if len(distinct) <= 1:
             node_next[node] = distinct.pop() if distinct else 0

@@ -404,3 +404,21 @@ def test_saturated_relabelling_by_lps_matches_the_vertex_test() -> None:
     by_lps = _relabel_saturated_lp(labels, unique, regions, lo, hi)
     assert sum(a != b for a, b in zip(labels, by_lps, strict=True)) >= 4
     assert by_lps == by_vertices
+
+
+def test_a_growing_tree_reports_progress(monkeypatch: pytest.MonkeyPatch,
+                                         tmp_path: Path) -> None:
+    """`generate`'s progress hears from the tree stage (here every node: a clock 2 s a call)."""
+    from empc_gen import generate
+    from empc_gen import tree as tree_module
+
+    clock = iter(range(0, 10**6, 2))
+    monkeypatch.setattr(tree_module.time, "monotonic", lambda: float(next(clock)))
+    spec = variant()
+    lines: list[str] = []
+    built = generate(spec, tmp_path / "out", solution=solved(spec), budgets=False,
+                     progress=lines.append)
+    tree_lines = [line for line in lines if line.startswith("  tree: ")]
+    nodes = sum(len(t.node_plane) for t in built.tree.tables)
+    assert len(tree_lines) == nodes              # one line per node visited, on this clock
+    assert all("nodes, depth" in line and "cells open" in line for line in tree_lines)
