@@ -374,7 +374,7 @@ def test_tables_too_large_for_point_sets_are_grown_by_lps_to_the_same_tree(
     calls = []
     grow = tree_module._grow
     monkeypatch.setattr(tree_module, "_grow",
-                        lambda *args: calls.append(args[-1]) or grow(*args))
+                        lambda *args: calls.append(args[4]) or grow(*args))  # with_vertices
     by_lps = build_tree(solution, spec)
     assert calls[:2] == [True, False]
     assert dumps(by_lps) == dumps(by_points)
