@@ -59,6 +59,13 @@ STATUS_UNAVAILABLE = STATUS_CODES["ERR_UNAVAILABLE"]
 STATUS_ARGUMENT = STATUS_CODES["ERR_ARGUMENT"]  # <name>_reference_window (floating builds)
 MAX_DEPTH = 64
 _SIDE_TOL = 1e-9
+
+
+def _side_band(b: FloatArray | float) -> FloatArray:
+    """Return the side test's half-width for planes ``a.x = b``: ``_SIDE_TOL max(1, |b|)``."""
+    return np.asarray(_SIDE_TOL * np.maximum(1.0, np.abs(b)))
+
+
 _FLAT_TOL = 1e-12          # spread below this share of the widest: a flat direction
 _MAX_CROSSINGS = 1 << 20   # kept x cut point pairs of one clip before the LP path takes over
 
@@ -571,8 +578,8 @@ def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
     while head < len(queue):
         node, level, items = queue[head]
         head += 1
-        if progress and time.monotonic() - last > 1.0:
-            last = time.monotonic()
+        if progress and (now := time.monotonic()) - last > 1.0:
+            last = now
             progress(f"  tree: {len(node_plane)} nodes, depth {level}, "
                      f"{len(queue) - head + 1} cells open")
         distinct = {item[0] if with_vertices else item.label for item in items}
@@ -618,7 +625,7 @@ def _drop_flat(P: FloatArray, items: list[tuple[int, FloatArray]]) -> list[
     band (docs/solver.md, "Tolerances and thin regions").
     """
     A, b = P[:, :-1], P[:, -1]
-    band = 2.0 * _SIDE_TOL * np.maximum(1.0, np.abs(b))
+    band = 2.0 * _side_band(b)
     kept = [(law, pts) for law, pts in items
             if not np.any(np.ptp(pts @ A.T, axis=0) <= band)]
     return kept if len(kept) < len(items) else None
@@ -634,12 +641,12 @@ def _split_points(P: FloatArray, items: list[tuple[int, FloatArray]], distinct: 
                                        list[tuple[int, FloatArray]]]:
     """Choose a node's plane and split its (law, point set) items, every plane scored exactly."""
     best = None
+    bands = _side_band(P[:, -1])
     for p in range(len(P)):
-        a, b = P[p, :-1], P[p, -1]
+        a, b, scale = P[p, :-1], P[p, -1], bands[p]
         left_laws, right_laws, n_left, n_right = set(), set(), 0, 0
         for law_id, pts in items:
             s = pts @ a - b
-            scale = _SIDE_TOL * max(1.0, abs(b))
             if s.min() < -scale:
                 left_laws.add(law_id)
                 n_left += 1
@@ -660,7 +667,7 @@ def _split_points(P: FloatArray, items: list[tuple[int, FloatArray]], distinct: 
     a, b = P[p, :-1], P[p, -1]
     left: list[tuple[int, FloatArray]] = []
     right: list[tuple[int, FloatArray]] = []
-    scale = _SIDE_TOL * max(1.0, abs(b))
+    scale = bands[p]
     for law_id, pts in items:
         s = pts @ a - b
         if s.min() < -scale:
@@ -740,7 +747,7 @@ class _LPSplitter:
         self.P = P
         self.A = P[:, :-1]
         self.b = P[:, -1]
-        self.tol = _SIDE_TOL * np.maximum(1.0, np.abs(self.b))
+        self.tol = _side_band(self.b)
         self.norms = np.linalg.norm(self.A, axis=1)
         self.n_laws = n_laws
 
