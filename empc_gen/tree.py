@@ -12,8 +12,11 @@ distinct interior facets; a node splits on the hyperplane that minimises the num
 distinct laws on its larger side (then the regions on the larger side); a leaf holds one
 law. Each region is carried into the tree as a point set whose convex hull is the region
 clipped to the node's cell (its vertices, plus the crossings of the splitting plane with
-the segments between vertices on either side, pruned to the extreme points by
-`extreme_points`), so every classification is exact and no LP is needed. Regions without
+the segments between vertices on either side, pruned to their extreme points within the
+plane), so every classification is exact and no LP is needed. Each piece knows which
+sides of the node's candidate planes it reaches (`_Points`), so a node classifies again
+only the pieces its split cuts; a plane no piece of a node reaches on one side is no
+candidate below it. Regions without
 vertices (more than 6 reduced parameters, or where qhull failed), and tables whose point
 sets would grow past `_MAX_CROSSINGS` pairs in one clip, are carried as polytopes, the
 region's rows and the cell's path, and classified by LPs (`_LPSplitter`) under the same
@@ -33,7 +36,7 @@ import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -68,6 +71,7 @@ def _side_band(b: FloatArray | float) -> FloatArray:
 
 _FLAT_TOL = 1e-12          # spread below this share of the widest: a flat direction
 _MAX_CROSSINGS = 1 << 20   # kept x cut point pairs of one clip before the LP path takes over
+_SCORE_ENTRIES = 1 << 16   # point-plane slacks scored at once (512 kB, to stay in cache)
 
 
 @dataclass(frozen=True, eq=False)
@@ -343,46 +347,58 @@ def extreme_points(points: FloatArray) -> FloatArray:
     drops true vertices: on `degree = 6, reference_degree = 3` with the offset-free
     options it changed the tree, 14,663 nodes against the LP path's 14,669.)
     """
+    return np.asarray(points[_extreme_index(points)])
+
+
+def _extreme_index(points: FloatArray) -> IntArray:
+    """Return the indices of `extreme_points` (ascending where qhull fell back)."""
     if len(points) <= points.shape[1] + 1:
-        return points
+        return np.arange(len(points))
+    if points.shape[1] == 1:
+        return np.unique([int(np.argmin(points[:, 0])), int(np.argmax(points[:, 0]))])
     try:
-        return np.asarray(points[ConvexHull(points).vertices])
+        return np.asarray(ConvexHull(points).vertices)
     except QhullError:
         pass
     centered = points - points.mean(axis=0)
     u, spread, _ = np.linalg.svd(centered, full_matrices=False)
     rank = int(np.sum(spread > _FLAT_TOL * spread[0])) if spread[0] > 0 else 0
     if rank == 0:
-        return points[:1]
+        return np.arange(1)
     if rank == 1:
-        return np.asarray(points[np.unique([int(np.argmin(u[:, 0])), int(np.argmax(u[:, 0]))])])
+        return np.unique([int(np.argmin(u[:, 0])), int(np.argmax(u[:, 0]))])
     try:
-        return np.asarray(points[np.sort(ConvexHull(u[:, :rank]).vertices)])
+        return np.sort(ConvexHull(u[:, :rank]).vertices)
     except QhullError:
-        return points
+        return np.arange(len(points))
 
 
 def _clip(points: FloatArray, a: FloatArray, b: float, keep_left: bool) -> FloatArray:
     """Return a point set whose hull is ``hull(points)`` cut by ``a.x <= b`` (or >=).
 
-    The crossings of the plane with every segment from a kept point to a cut one (a
-    superset of the clipped polytope's new vertices), pruned to the extreme points;
-    raises `_TooManyPointsError` where the pairs would pass ``_MAX_CROSSINGS``.
+    The kept points, and the crossings of the plane with every segment from a kept
+    point to a cut one: a superset of the new vertices, all in the plane, so pruned to
+    their extreme points within it (one dimension fewer, the coordinate of a's largest
+    component dropped: an affine bijection of the plane). A kept extreme point stays
+    extreme in the cut hull. Raises `_TooManyPointsError` where the pairs would pass
+    ``_MAX_CROSSINGS``.
     """
     s = points @ a - b
     if not keep_left:
         s = -s
     inside, outside = points[s <= 0], points[s > 0]
     s_in, s_out = s[s <= 0], s[s > 0]
-    if len(outside):
-        if len(inside) * len(outside) > _MAX_CROSSINGS:
-            raise _TooManyPointsError
-        t = s_in[:, None] / (s_in[:, None] - s_out[None, :])               # (in, out)
-        crossings = (inside[:, None, :] + t[..., None] * (outside[None] - inside[:, None]))
-        inside = np.vstack([inside, crossings.reshape(-1, points.shape[1])])
-    if len(inside) > 4 * (points.shape[1] + 1) + 16:
-        inside = extreme_points(inside)
-    return inside
+    if not len(outside):
+        return inside
+    if len(inside) * len(outside) > _MAX_CROSSINGS:
+        raise _TooManyPointsError
+    t = s_in[:, None] / (s_in[:, None] - s_out[None, :])                   # (in, out)
+    crossings = (inside[:, None, :] + t[..., None] * (outside[None] - inside[:, None])
+                 ).reshape(-1, points.shape[1])
+    if len(crossings) > 4 * points.shape[1] + 16:
+        in_plane = np.delete(crossings, int(np.argmax(np.abs(a))), axis=1)
+        crossings = crossings[_extreme_index(in_plane)]
+    return np.vstack([inside, crossings])
 
 
 class _TooManyPointsError(Exception):
@@ -552,8 +568,8 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: Float
         -1, regions[0].E.shape[1] + 1)
     if with_vertices:
         try:
-            return _grow(P, [(labels[i], vertices[i]) for i in range(len(regions))],
-                         _split_points, unique, with_vertices, progress)
+            return _grow(P, _point_items(P, labels, vertices), _split_points, unique,
+                         with_vertices, progress)
         except _TooManyPointsError:
             if progress:          # the same tree by LPs, from the root
                 progress("  tree: point sets past their limit; growing it again by LPs")
@@ -563,55 +579,111 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: Float
 
 def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
           with_vertices: bool, progress: Callable[[str], None] | None = None) -> Table:
-    """Grow the tree breadth first from the root's items with one node splitter."""
-    node_plane: list[int] = []
-    node_next: list[int] = []
+    """Grow the tree from the root's items with one node splitter; number it breadth first.
+
+    Nodes are split depth first, so only the open cells along one path hold their
+    pieces (breadth first, a level of a 5,000-region table held gigabytes); a node's
+    split depends on its own pieces alone, so the order changes nothing but memory.
+    Nodes, and the planes in the order they are first used, are then numbered breadth
+    first, children side by side.
+    """
+    children: dict[int, tuple[int, int]] = {}      # inner node -> (left, right) child
+    plane_of: dict[int, int] = {}                  # inner node -> index in P
+    law_of: dict[int, int] = {}                    # leaf -> law
     depth = 0
-    used_planes: dict[int, int] = {}
-    # Iterative construction, breadth first: (node id, depth, items); an item's first
-    # entry is its law.
-    queue: list[tuple[int, int, list[Any]]] = [(0, 0, root)]
-    node_plane.append(-1)
-    node_next.append(0)
-    head = 0
+    stack: list[tuple[int, int, list[Any], IntArray]] = [(0, 0, root, np.arange(len(P)))]
+    n_nodes = 1
     last = time.monotonic()
-    while head < len(queue):
-        node, level, items = queue[head]
-        head += 1
+    while stack:
+        node, level, items, candidates = stack.pop()
         if progress and (now := time.monotonic()) - last > 1.0:
             last = now
-            progress(f"  tree: {len(node_plane)} nodes, depth {level}, "
-                     f"{len(queue) - head + 1} cells open")
-        distinct = {item[0] if with_vertices else item.label for item in items}
+            progress(f"  tree: {n_nodes} nodes, depth {level}, {len(stack) + 1} cells open")
+        distinct = {item.label for item in items}
         if len(distinct) <= 1:
-            node_next[node] = distinct.pop() if distinct else 0
+            law_of[node] = distinct.pop() if distinct else 0
             depth = max(depth, level)
             continue
         if level >= MAX_DEPTH:
             raise TreeError(f"search tree deeper than {MAX_DEPTH} levels")
         try:
-            p, left, right = split(P, items, distinct, level)
+            p, left, right, candidates = split(P, items, distinct, level, candidates)
         except TreeError:
             solid = _drop_flat(P, items) if with_vertices else None
             if solid is None:
                 raise
-            queue[head - 1] = (node, level, solid)   # the same node, without the flat pieces
-            head -= 1
+            stack.append((node, level, solid, candidates))  # the node, less flat pieces
             continue
-        used_planes.setdefault(p, len(used_planes))
-        node_plane[node] = used_planes[p]
-        node_next[node] = len(node_plane)
-        for child_items in (left, right):
-            queue.append((len(node_plane), level + 1, child_items))
-            node_plane.append(-1)
-            node_next.append(0)
+        plane_of[node] = p
+        children[node] = (n_nodes, n_nodes + 1)
+        stack.append((n_nodes + 1, level + 1, right, candidates))
+        stack.append((n_nodes, level + 1, left, candidates))
+        n_nodes += 2
+    order = [0]
+    for node in order:                    # breadth first; the list grows as it is read
+        order.extend(children.get(node, ()))
+    number = {node: index for index, node in enumerate(order)}
+    used_planes: dict[int, int] = {}
+    node_plane = np.full(len(order), -1)
+    node_next = np.zeros(len(order), dtype=np.int64)
+    for index, node in enumerate(order):
+        if node in children:
+            node_plane[index] = used_planes.setdefault(plane_of[node], len(used_planes))
+            node_next[index] = number[children[node][0]]
+        else:
+            node_next[index] = law_of[node]
     kept = np.array([P[p] for p, _ in sorted(used_planes.items(), key=lambda kv: kv[1])])
-    return Table(planes=kept.reshape(-1, P.shape[1]), node_plane=np.array(node_plane),
-                 node_next=np.array(node_next), laws=np.array(unique), depth=depth)
+    return Table(planes=kept.reshape(-1, P.shape[1]), node_plane=node_plane,
+                 node_next=node_next, laws=np.array(unique), depth=depth)
 
 
-def _drop_flat(P: FloatArray, items: list[tuple[int, FloatArray]]) -> list[
-        tuple[int, FloatArray]] | None:
+class _Points(NamedTuple):
+    """A region with vertices clipped to a tree cell, carried as a point set.
+
+    ``left[j]`` / ``right[j]`` say whether the hull of ``points`` reaches the left
+    (``a.x < b - tol``) / right side of the node's j-th candidate plane (`_reach`); a
+    piece passed on uncut keeps them, restricted to the child's candidates.
+    """
+
+    label: int
+    points: FloatArray
+    left: NDArray[np.bool_]
+    right: NDArray[np.bool_]
+
+
+def _reach(P: FloatArray, point_sets: list[FloatArray],
+           planes: IntArray) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Return, per point set and plane, whether the set reaches each side of it.
+
+    Shape (sets, planes); the side test ``a.x < b - tol`` / ``a.x > b + tol`` with
+    ``tol = _side_band(b)`` on the extreme slacks of the set's points, in chunks of at
+    most `_SCORE_ENTRIES` slacks. (A bounding-box test first decides nothing here: the
+    regions are slivers whose boxes nearly fill their cells, so the planes that cross a
+    cell cross the boxes in it; on `degree = 5, check_points = 8` 97% of the pairs
+    were left open, and the tree took 2.4 times as long.)
+    """
+    starts = np.concatenate([[0], np.cumsum([len(pts) for pts in point_sets])[:-1]])
+    points_t = np.vstack(point_sets).T.copy()                  # (n_rho, points)
+    left = np.empty((len(point_sets), len(planes)), dtype=bool)
+    right = np.empty_like(left)
+    chunk = max(1, _SCORE_ENTRIES // points_t.shape[1])
+    for lo in range(0, len(planes), chunk):
+        c = planes[lo:lo + chunk]
+        band = _side_band(P[c, -1])[:, None]
+        slack = P[c, :-1] @ points_t - P[c, -1][:, None]      # (planes, points)
+        left[:, lo:lo + chunk] = (np.minimum.reduceat(slack, starts, axis=1) < -band).T
+        right[:, lo:lo + chunk] = (np.maximum.reduceat(slack, starts, axis=1) > band).T
+    return left, right
+
+
+def _point_items(P: FloatArray, labels: list[int], vertices: list[FloatArray]) -> list[_Points]:
+    """Return the root's items: every region's vertices, classified against every plane."""
+    left, right = _reach(P, vertices, np.arange(len(P)))
+    return [_Points(label, pts, left[i], right[i])
+            for i, (label, pts) in enumerate(zip(labels, vertices, strict=True))]
+
+
+def _drop_flat(P: FloatArray, items: list[_Points]) -> list[_Points] | None:
     """Return the items without the flat ones, or None where none is flat.
 
     A piece of a region clipped to a cell is flat when it fits in the band of one
@@ -626,8 +698,7 @@ def _drop_flat(P: FloatArray, items: list[tuple[int, FloatArray]]) -> list[
     """
     A, b = P[:, :-1], P[:, -1]
     band = 2.0 * _side_band(b)
-    kept = [(law, pts) for law, pts in items
-            if not np.any(np.ptp(pts @ A.T, axis=0) <= band)]
+    kept = [item for item in items if not np.any(np.ptp(item.points @ A.T, axis=0) <= band)]
     return kept if len(kept) < len(items) else None
 
 
@@ -636,45 +707,56 @@ def _no_split(items: list[Any], distinct: set[int], level: int) -> TreeError:
                      f"(laws {sorted(distinct)}, level {level})")
 
 
-def _split_points(P: FloatArray, items: list[tuple[int, FloatArray]], distinct: set[int],
-                  level: int) -> tuple[int, list[tuple[int, FloatArray]],
-                                       list[tuple[int, FloatArray]]]:
-    """Choose a node's plane and split its (law, point set) items, every plane scored exactly."""
-    best = None
-    bands = _side_band(P[:, -1])
-    for p in range(len(P)):
-        a, b, scale = P[p, :-1], P[p, -1], bands[p]
-        left_laws, right_laws, n_left, n_right = set(), set(), 0, 0
-        for law_id, pts in items:
-            s = pts @ a - b
-            if s.min() < -scale:
-                left_laws.add(law_id)
-                n_left += 1
-            if s.max() > scale:
-                right_laws.add(law_id)
-                n_right += 1
-        if n_left == len(items) and n_right == len(items):
-            continue  # the plane does not cut any region off: no progress
-        if n_left == 0 or n_right == 0:
-            continue
-        score = (max(len(left_laws), len(right_laws)), max(n_left, n_right),
-                 len(left_laws) + len(right_laws), p)
-        if best is None or score < best[0]:
-            best = (score, p)
-    if best is None:
+def _split_points(P: FloatArray, items: list[_Points], distinct: set[int], level: int,
+                  candidates: IntArray) -> tuple[int, list[_Points], list[_Points], IntArray]:
+    """Choose a node's plane and split its point-set items, every candidate scored exactly.
+
+    The candidates are the planes that reach both sides of the parent's pieces; each
+    item knows its sides of them (`_Points`), so only the pieces a split cuts are
+    classified again. Returns the plane, the left and right items, and the candidates
+    of the children: a plane that no piece here reaches on one side cannot split any
+    piece cut from them.
+    """
+    left_of = np.array([item.left for item in items])        # (items, candidates)
+    right_of = np.array([item.right for item in items])
+    labels = np.array([item.label for item in items])
+    order = np.argsort(labels, kind="stable")                # items grouped by law
+    groups = np.flatnonzero(np.r_[True, np.diff(labels[order]) != 0])
+    n_left, n_right = left_of.sum(axis=0), right_of.sum(axis=0)
+    left_laws = np.logical_or.reduceat(left_of[order], groups, axis=0).sum(axis=0)
+    right_laws = np.logical_or.reduceat(right_of[order], groups, axis=0).sum(axis=0)
+    n_items = len(items)
+    progress = ((n_left > 0) & (n_right > 0)
+                & ~((n_left == n_items) & (n_right == n_items)))
+    if not np.any(progress):
         raise _no_split(items, distinct, level)
-    p = best[1]
+    # The score (max laws on a side, max pieces on a side, laws on both sides, plane),
+    # smallest first.
+    best = int(np.lexsort((candidates, left_laws + right_laws, np.maximum(n_left, n_right),
+                           np.maximum(left_laws, right_laws), ~progress))[0])
+    p = int(candidates[best])
+    keep = (n_left > 0) & (n_right > 0)
+    child = candidates[keep]
+    left_of, right_of = left_of[:, keep], right_of[:, keep]
     a, b = P[p, :-1], P[p, -1]
-    left: list[tuple[int, FloatArray]] = []
-    right: list[tuple[int, FloatArray]] = []
-    scale = bands[p]
-    for law_id, pts in items:
-        s = pts @ a - b
-        if s.min() < -scale:
-            left.append((law_id, pts if s.max() <= scale else _clip(pts, a, b, True)))
-        if s.max() > scale:
-            right.append((law_id, pts if s.min() >= -scale else _clip(pts, a, b, False)))
-    return p, left, right
+    sides: list[list[Any]] = [[], []]
+    cut: list[tuple[int, int, FloatArray]] = []      # (item, label, clipped points)
+    for i, item in enumerate(items):
+        on = (bool(items[i].left[best]), bool(items[i].right[best]))
+        for side in (0, 1):
+            if not on[side]:
+                continue
+            if on[1 - side]:
+                cut.append((i, item.label, _clip(item.points, a, b, side == 0)))
+                sides[side].append(len(cut) - 1)
+            else:
+                sides[side].append(_Points(item.label, item.points, left_of[i], right_of[i]))
+    if cut:
+        cut_left, cut_right = _reach(P, [pts for _, _, pts in cut], child)
+    pieces = [[entry if isinstance(entry, _Points) else
+               _Points(cut[entry][1], cut[entry][2], cut_left[entry], cut_right[entry])
+               for entry in side] for side in sides]
+    return p, pieces[0], pieces[1], child
 
 
 @dataclass(eq=False)
@@ -797,18 +879,24 @@ class _LPSplitter:
                 (int(max(left_laws[p], right_laws[p])), int(max(n_left[p], n_right[p])),
                  int(left_laws[p] + right_laws[p]), p) for p in range(len(self.P))]
 
-    def split(self, P: FloatArray, items: list[_Piece], distinct: set[int],
-              level: int) -> tuple[int, list[_Piece], list[_Piece]]:
+    def split(self, P: FloatArray, items: list[_Piece], distinct: set[int], level: int,
+              candidates: IntArray) -> tuple[int, list[_Piece], list[_Piece], IntArray]:
+        """Choose a node's plane among the candidates and split its pieces.
+
+        Returns the candidates of the children: less the planes an LP proved no piece
+        here reaches on one side of.
+        """
         labels = np.array([piece.label for piece in items])
         known = [self._known(piece) for piece in items]
         L = np.array([k[0] for k in known]).reshape(len(items), len(P))
         R = np.array([k[1] for k in known]).reshape(len(items), len(P))
         exact: dict[int, tuple[NDArray[np.bool_], NDArray[np.bool_]]] = {}
         best: tuple[tuple[int, int, int, int], int] | None = None
+        one_sided: list[int] = []
         while True:
             bounds = self._scores(L, R, labels)
-            open_ = [score for p, score in enumerate(bounds)
-                     if score is not None and p not in exact]
+            open_ = [bounds[p] for p in candidates.tolist()
+                     if bounds[p] is not None and p not in exact]
             if not open_:
                 break
             bound = min(open_)
@@ -824,7 +912,10 @@ class _LPSplitter:
                             self._add_point(piece, x, i, L, R)
             exact[p] = (L[:, p].copy(), R[:, p].copy())
             n_left, n_right = int(L[:, p].sum()), int(R[:, p].sum())
-            if n_left == 0 or n_right == 0 or (n_left == len(items) and n_right == len(items)):
+            if n_left == 0 or n_right == 0:
+                one_sided.append(p)
+                continue
+            if n_left == len(items) and n_right == len(items):
                 continue
             left_laws = len(set(labels[L[:, p]].tolist()))
             right_laws = len(set(labels[R[:, p]].tolist()))
@@ -843,7 +934,7 @@ class _LPSplitter:
                 left.append(piece if not on_right else piece.cut(a, b, True))
             if on_right:
                 right.append(piece if not on_left else piece.cut(a, b, False))
-        return p, left, right
+        return p, left, right, np.setdiff1d(candidates, one_sided)
 
 
 def _relabel_saturated_lp(laws: list[int], unique: list[FloatArray], regions: Any,

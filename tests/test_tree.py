@@ -26,6 +26,8 @@ from empc_gen.tree import (
     STATUS_UNAVAILABLE,
     SearchTree,
     _block_laws,
+    _clip,
+    _reach,
     _relabel_saturated,
     _relabel_saturated_lp,
     build_tree,
@@ -82,6 +84,66 @@ def test_walk_depth_is_bounded(built) -> None:
                 continue
             stack += [(int(table.node_next[node]), level + 1),
                       (int(table.node_next[node]) + 1, level + 1)]
+
+
+def test_nodes_and_planes_are_numbered_breadth_first(built) -> None:
+    """Grown depth first, numbered breadth first: the k-th inner node's children are
+    nodes 2k + 1 and 2k + 2, and planes are numbered in the order nodes first use them."""
+    for table in built[2].tables:
+        inner = np.flatnonzero(table.node_plane >= 0)
+        assert np.array_equal(table.node_next[inner], 2 * np.arange(len(inner)) + 1)
+        first_use = np.unique(table.node_plane[inner], return_index=True)[1]
+        assert np.array_equal(np.argsort(first_use), np.arange(len(table.planes)))
+
+
+def test_sides_of_point_sets_equal_the_direct_test() -> None:
+    """`_reach` (all sets and planes at once, in chunks) against one set and plane at a
+    time, with planes placed just inside and just outside the side band of a point."""
+    from empc_gen import tree as tree_module
+
+    rng = np.random.default_rng(3)
+    sets = [rng.normal(size=(int(rng.integers(1, 30)), 4)) * 100.0 for _ in range(60)]
+    normals = rng.normal(size=(300, 4))
+    offsets = rng.normal(size=300) * 50.0
+    for j in range(0, 300, 3):  # a point of a set 0.5 and 1.5 bands from the plane
+        point = sets[j % 60][0]
+        band = tree_module._side_band(normals[j] @ point)
+        offsets[j] = normals[j] @ point + (0.5 if j % 2 else 1.5) * band
+    P = np.column_stack([normals, offsets])
+    planes = rng.permutation(300)[:250]
+    left, right = _reach(P, sets, planes)
+    for i, pts in enumerate(sets):
+        for col, plane in enumerate(planes):
+            slack = pts @ P[plane, :-1] - P[plane, -1]
+            band = tree_module._side_band(P[plane, -1])
+            assert left[i, col] == (slack.min() < -band)
+            assert right[i, col] == (slack.max() > band)
+
+
+def test_a_clipped_point_set_spans_the_cut_polytope() -> None:
+    """`_clip` of a rotated 4-cube's corners (and interior points) against the vertices
+    of the cut cube computed apart, by scipy's halfspace intersection."""
+    from scipy.spatial import HalfspaceIntersection
+
+    rng = np.random.default_rng(5)
+    rotation, _ = np.linalg.qr(rng.normal(size=(4, 4)))
+    signs = np.array(np.meshgrid(*[[-1.0, 1.0]] * 4)).reshape(4, -1).T
+    cloud = np.vstack([signs, rng.uniform(-1, 1, size=(40, 4))]) @ rotation.T
+    a, b = rng.normal(size=4), 0.3
+    for keep_left in (True, False):
+        kept = _clip(cloud, a, b, keep_left)
+        sign = 1.0 if keep_left else -1.0
+        halfspaces = np.vstack([np.hstack([np.vstack([rotation.T, -rotation.T]),
+                                           -np.ones((8, 1))]),
+                                np.append(sign * a, -sign * b)])
+        centre = extreme_points(kept).mean(axis=0)
+        exact = HalfspaceIntersection(halfspaces, centre).intersections
+        found = extreme_points(kept)
+        assert np.all(sign * (kept @ a - b) <= 1e-12)
+        assert len(np.unique(np.round(found, 9), axis=0)) == len(
+            np.unique(np.round(exact, 9), axis=0))
+        assert all(np.abs(exact - x).max(axis=1).min() <= 1e-9 for x in found)
+        assert all(np.abs(found - x).max(axis=1).min() <= 1e-9 for x in exact)
 
 
 def test_first_move_uses_fewer_laws_than_regions() -> None:
