@@ -234,6 +234,7 @@ def sweep(s: Section) -> list[str]:
                    "PPOPT regions (x axis)", "PPOPT / empc-gen"], rows)
     if errors:
         lines += ["", "Failures:", "", *errors]
+    lines += flights(specs)
     summary = s.get("summary", {})
     if summary:
         lines += ["", f"Solved (no holes, error ≤ 1e-8): {summary.get('solved')} of "
@@ -273,6 +274,41 @@ def sweep(s: Section) -> list[str]:
               "`build/bench/sweep_degree.png` (regions and seconds against the field); "
               "every row in full: `build/bench/sweep.json`."]
     return lines + context(s)
+
+
+def flights(specs: Sequence[Section]) -> list[str]:
+    """The sweep's specs built (tree, C, host compile) and flown as ``empc-gen sim`` does."""
+    rows, skipped = [], []
+    for entry in specs:
+        r = entry.get("row", {})
+        name = f"`{entry.get('name')}`"
+        if "build_error" in r:
+            rows.append([name, "error: " + str(r["build_error"]), *[""] * 7])
+            continue
+        f = r.get("flight")
+        if not f:
+            skipped.append(name)
+            continue
+        counts = f.get("status_counts") or {}
+        ok = counts.get("0", counts.get(0, 0))
+        rows.append([name, number(r.get("build_seconds"), ".1f"),
+                     count((r.get("tree") or {}).get("table_bytes")),
+                     f"{count(ok)} / {count(f.get('ticks'))}",
+                     number(f.get("settle_time_s"), ".2f"), mm(f.get("steady_rms_m")),
+                     mm(f.get("final_error_m")), number(f.get("max_accel_cmd_mps2"), ".3g"),
+                     number(f.get("max_c_python_accel_diff_mps2"), ".1e")])
+    if not rows:
+        return []
+    lines = ["", "Each spec built as `empc-gen sim` builds it (search tree, C files, host "
+             "compile: build s) and flown through the compiled C on the builtin plant, the "
+             "paper's scenario at 50 Hz (ticks with status OK of all; steady RMS and final "
+             "error as in metrics.json, empty where the flight never settles):", ""]
+    lines += table(["spec", "build s", "table bytes", "ticks OK", "settle s", "steady RMS mm",
+                    "final error mm", "max command m/s²", "C − Python m/s²"], rows)
+    if skipped:
+        lines += ["", "Not built (a block above the sweep's TREE_MAX_REGIONS): "
+                  + ", ".join(skipped) + "."]
+    return lines
 
 
 def offset_free(s: list[Section] | Section) -> list[str]:

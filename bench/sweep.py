@@ -4,8 +4,9 @@ Each spec of SPECS (one field at a time around examples/paper.toml, plus a few c
 corners) is timed alone, sequentially in this process, by the row function of
 `empc_gen.sweep` (solve, the exact facet certificate run afresh, the worst error against
 DAQP at 2000 points), its solve repeated to a median of REPEATS where one takes under
-REPEAT_BELOW_S, and where no block has more than TREE_MAX_REGIONS regions the search tree
-and C tables built as `empc-gen sweep --build` does (nodes, depth, table bytes). Beside it,
+REPEAT_BELOW_S, and where no block has more than TREE_MAX_REGIONS regions the controller
+built and flown as `empc-gen sim` does (`build_and_fly`: tree nodes, depth, table bytes,
+build time, the flight's status counts and tracking). Beside it,
 PPOPT's combinatorial algorithm on ONE axis: the x block of the same mpQP (its z, its
 parameters [Lam0_x..., lam_x0, lam_x1], its constraint rows, its domain rows; no structure
 reductions), in a subprocess with a time limit (default 600 s, the subprocess's start
@@ -20,11 +21,11 @@ Usage: python bench/sweep.py [--quick] [--only NAME ...] [--skip-ppopt] [--ppopt
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import gc
 import json
 import subprocess
 import sys
+import tempfile
 import time
 import tomllib
 from pathlib import Path
@@ -33,8 +34,12 @@ from typing import Any
 import numpy as np
 from run_info import run_info  # bench/run_info.py
 
+from empc_gen import generate
+from empc_gen.build import load
 from empc_gen.explicit import solve
 from empc_gen.formulate import MPQP, formulate
+from empc_gen.sim.flight import fly, metrics
+from empc_gen.sim.scenario import parse_scenario
 from empc_gen.spec import parse_spec
 from empc_gen.sweep import Row, apply, combination, compute_row
 
@@ -47,7 +52,9 @@ PPOPT_LIMIT_S = 600.0
 FAST_S = 60.0  # "the largest spec that solves within a minute"
 REPEATS = 5  # solves per spec that solves within REPEAT_BELOW_S; solve_seconds is the median
 REPEAT_BELOW_S = 10.0
-TREE_MAX_REGIONS = 400  # trees (nodes, depth, bytes) for specs whose blocks have at most this
+TREE_MAX_REGIONS = 1000  # built and flown where no block has more regions than this
+FLIGHT_FIGURES = ("status_counts", "settle_time_s", "tracking_rms_m", "steady_rms_m",
+                  "final_error_m", "max_accel_cmd_mps2", "max_c_python_accel_diff_mps2")
 
 ASYM = {"mpc.accel_min": [-2.0, -5.0], "mpc.accel_max": [4.0, 1.0]}
 WEIGHTS = {"mpc.P": [3.0, 0.5], "mpc.Q": [0.5, 2.0], "mpc.R": [1.0, 4.0]}
@@ -115,15 +122,39 @@ def repeated_solve(name: str, first_s: float) -> dict[str, Any]:
     return {"solve_seconds": float(np.median(runs)), "solve_seconds_runs": runs}
 
 
-def tree_figures(base: dict[str, Any], settings: dict[str, Any]) -> dict[str, Any]:
-    """Build the spec's search tree and C tables (`empc-gen sweep --build`'s row); time it."""
-    start = time.perf_counter()
-    built, _ = compute_row(base, combination(settings), source=str(PAPER.relative_to(ROOT)),
-                           points=2, build=True)
-    seconds = time.perf_counter() - start
-    if built.tree is None:
-        return {"tree_error": built.error}
-    return {"tree": dataclasses.asdict(built.tree), "tree_row_seconds": seconds}
+def build_and_fly(base: dict[str, Any], settings: dict[str, Any]) -> dict[str, Any]:
+    """Build the spec's controller as `empc-gen sim` does and fly its [scenario].
+
+    The search tree, the C files and the host build (`generate`, timed as
+    ``build_seconds``), then the paper's flight (examples/paper.toml's scenario) through
+    the compiled C on the builtin plant (``flight``: ticks, status counts, tracking
+    figures, the largest difference between the C's command and the Python law's). A
+    failure is recorded in ``build_error`` and does not stop the sweep.
+    """
+    data = apply(base, combination(settings).settings)
+    source = f"{PAPER.relative_to(ROOT)} {settings}"
+    try:
+        spec = parse_spec(data, source=source)
+        scenario = parse_scenario(data, source)
+        solution = solve(formulate(spec))
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            built = generate(spec, Path(tmp) / "controller", solution=solution, budgets=False)
+            build_seconds = time.perf_counter() - start
+            controller = load(built.directory, report=built.report)
+            start = time.perf_counter()
+            log = fly(spec, scenario, controller, built.tree, plant="builtin")
+            flight_seconds = time.perf_counter() - start
+            figures = metrics(log, spec, scenario, "builtin")
+    except Exception as exc:  # recorded in the row; the other specs go on
+        return {"build_error": f"{type(exc).__name__}: {exc}"}
+    info = built.report
+    return {"tree": {"nodes": info["nodes"], "depth": info["depth"],
+                     "table_bytes": info["table_bytes_total"],
+                     "multiply_adds": info["worst_case_multiply_adds"]["step"]},
+            "build_seconds": build_seconds,
+            "flight": {"ticks": len(log.rows), "seconds": flight_seconds,
+                       **{key: figures[key] for key in FLIGHT_FIGURES}}}
 
 
 def axis_mpqp(mpqp: MPQP, axis: str = "x") -> MPQP:
@@ -350,7 +381,7 @@ def main() -> None:
         if row.ok and row.solve_seconds is not None and row.solve_seconds <= REPEAT_BELOW_S:
             row_json |= repeated_solve(name, row.solve_seconds)
         if row.ok and max(row.regions_per_problem) <= TREE_MAX_REGIONS:
-            row_json |= tree_figures(base, settings)
+            row_json |= build_and_fly(base, settings)
         ppopt: dict[str, Any] = {}
         if not args.skip_ppopt:
             field = next(iter(settings), None) if len(settings) == 1 else None

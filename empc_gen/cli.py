@@ -144,7 +144,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
                   + "): it will lag there")
     staging = staging_directory(target)
     try:
-        built = generate(spec, staging / "controller", solution=solution, budgets=False)
+        built = generate(spec, staging / "controller", solution=solution, budgets=False,
+                         progress=_progress)
         _progress(f"compiling {built.directory.name}/ and flying {scenario.duration_s:g} s at "
                   f"{spec.codegen.rate_hz:g} Hz")
         controller = load(built.directory, report=built.report)

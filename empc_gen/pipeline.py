@@ -139,7 +139,8 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
         solution = solve_spec(spec, separate=separate, reduce=reduce, progress=say)
     elif not _same_problem(solution.mpqp, formulate(spec)):
         raise BuildError(f"{spec.source}: the solution given is not of this spec's mpQP")
-    tree = build_tree(solution, spec, progress=say)
+    tree = build_tree(solution, spec, progress=say, max_table_bytes=(
+        spec.codegen.max_flash_bytes if budgets else None))
     plan = fixed.plan(tree, spec) if spec.codegen.real == "fixed" else None
     files = render_files(tree, spec, plan=plan)
     info = json.loads(files["report.json"])

@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError
 
 from empc_gen.bezier import FloatArray
-from empc_gen.errors import TreeError
+from empc_gen.errors import BuildError, TreeError
 from empc_gen.explicit import Solution
 from empc_gen.formulate import N_KNOWN, acceleration_rows
 from empc_gen.polytope import OPTIMAL, UNBOUNDED, chebyshev_ball, maximise
@@ -459,8 +459,26 @@ def _block_laws(solution: Solution, spec: Spec) -> Iterator[
         yield block, keys.index(key), rows, laws, Wz_b @ block.lift + Wt_b
 
 
+@dataclass(frozen=True)
+class _Budget:
+    """The flash budget a tree grows against: `build_tree`'s ``max_table_bytes``.
+
+    ``spent`` is the lower bound of the tables already built; a table's own bound is its
+    laws (``store`` bytes a number) and `NODE_BYTES_MIN` per inner node.
+    """
+
+    max_bytes: int
+    store: int
+    source: str
+    spent: int = 0
+
+
+NODE_BYTES_MIN = 3  # an inner node's plane index and two child references, a byte each at least
+
+
 def build_tree(solution: Solution, spec: Spec, *,
-               progress: Callable[[str], None] | None = None) -> SearchTree:
+               progress: Callable[[str], None] | None = None,
+               max_table_bytes: int | None = None) -> SearchTree:
     """Build the search trees of a solution for the spec's ``[codegen] outputs``.
 
     Parameters
@@ -472,11 +490,28 @@ def build_tree(solution: Solution, spec: Spec, *,
         Gives the outputs kind and, for first-move builds, the acceleration bounds.
     progress : callable, optional
         Receives a line about once a second while a tree grows (nodes, depth, open cells).
+    max_table_bytes : int, optional
+        The spec's ``[codegen] max_flash_bytes`` where the build checks its budgets: the
+        tree stops growing, with a `BuildError` naming that field, once a lower bound of
+        its tables (the laws, and `NODE_BYTES_MIN` per inner node) passes it, instead
+        of being built in full (minutes, for thousands of regions) and refused after
+        the compile.
 
     Returns
     -------
     SearchTree
+
+    Raises
+    ------
+    BuildError
+        The tables cannot fit in ``max_table_bytes``.
+    TreeError
+        No tree can be built (deeper than `MAX_DEPTH`, or a node no plane splits).
     """
+    from empc_gen.emit import STORE_BYTES  # emit renders trees: imported when one is built
+
+    budget = (None if max_table_bytes is None else
+              _Budget(max_table_bytes, STORE_BYTES[spec.codegen.real], spec.source))
     outputs = spec.codegen.outputs
     mpqp = solution.mpqp
     n_out = _output_rows(solution, spec, outputs)[0].shape[0]
@@ -489,7 +524,11 @@ def build_tree(solution: Solution, spec: Spec, *,
     for block, table_index, rows, laws, lift in _block_laws(solution, spec):
         if table_index == len(tables):
             regions = solution.solutions[block.problem].regions
-            table = _build_table(regions, laws, lo[rows], hi[rows], progress)
+            table = _build_table(regions, laws, lo[rows], hi[rows], progress, budget)
+            if budget is not None:
+                budget = dataclasses.replace(budget, spent=budget.spent + table.laws.size
+                                             * budget.store + NODE_BYTES_MIN * int(
+                                                 np.sum(table.node_plane >= 0)))
             tables.append(dataclasses.replace(table, cells=tuple(
                 Cell(E=r.E, e=r.e, law=law) for r, law in zip(regions, laws, strict=True))))
         blocks.append(BlockMap(theta_index=np.array(block.theta_index), out_index=np.array(rows),
@@ -528,7 +567,8 @@ def _relabel_saturated(laws: list[int], unique: list[FloatArray], vertices: list
 
 
 def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: FloatArray,
-                 progress: Callable[[str], None] | None = None) -> Table:
+                 progress: Callable[[str], None] | None = None,
+                 budget: _Budget | None = None) -> Table:
     """Return the table of one block problem: its distinct laws and search tree.
 
     With every region's vertices the regions are carried as point sets (`_split_points`);
@@ -566,20 +606,49 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: Float
                 planes[key] = plane
     P = np.array([planes[key] for key in sorted(planes)]).reshape(
         -1, regions[0].E.shape[1] + 1)
-    if with_vertices:
-        try:
-            return _grow(P, _point_items(P, labels, vertices), _split_points, unique,
-                         with_vertices, progress)
-        except _TooManyPointsError:
-            if progress:          # the same tree by LPs, from the root
-                progress("  tree: point sets past their limit; growing it again by LPs")
-    return _grow(P, [_Piece.of(labels[i], region, len(P)) for i, region in enumerate(regions)],
-                 _LPSplitter(P, len(unique)).split, unique, False, progress)
+    max_inner = None
+    if budget is not None:
+        laws_bytes = len(unique) * unique[0].size * budget.store
+        max_inner = (budget.max_bytes - budget.spent - laws_bytes) // NODE_BYTES_MIN
+    try:
+        if max_inner is not None and max_inner < 0:
+            raise _OverBudgetError(0, 0, 1)          # the laws alone do not fit
+        if with_vertices:
+            try:
+                return _grow(P, _point_items(P, labels, vertices), _split_points, unique,
+                             with_vertices, progress, max_inner)
+            except _TooManyPointsError:
+                if progress:          # the same tree by LPs, from the root
+                    progress("  tree: point sets past their limit; growing it again by LPs")
+        return _grow(P, [_Piece.of(labels[i], region, len(P))
+                         for i, region in enumerate(regions)],
+                     _LPSplitter(P, len(unique)).split, unique, False, progress, max_inner)
+    except _OverBudgetError as over:
+        assert budget is not None
+        bound = budget.spent + laws_bytes + NODE_BYTES_MIN * over.inner
+        raise BuildError(
+            f"{budget.source}: [codegen] max_flash_bytes = {budget.max_bytes} exceeded by the "
+            f"search tables alone: {len(regions)} regions, {len(unique)} laws ({laws_bytes} "
+            f"bytes) and a tree of at least {over.inner} inner nodes (depth {over.level}, "
+            f"{over.open_cells} cells still open) take at least {bound} bytes; raise the "
+            f"budget, or choose a spec with fewer regions (`empc-gen sweep` counts them)"
+            ) from None
+
+
+class _OverBudgetError(Exception):
+    """A tree grew past the inner nodes its budget allows (`_grow`'s ``max_inner``)."""
+
+    def __init__(self, inner: int, level: int, open_cells: int) -> None:
+        super().__init__(inner)
+        self.inner, self.level, self.open_cells = inner, level, open_cells
 
 
 def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
-          with_vertices: bool, progress: Callable[[str], None] | None = None) -> Table:
+          with_vertices: bool, progress: Callable[[str], None] | None = None,
+          max_inner: int | None = None) -> Table:
     """Grow the tree from the root's items with one node splitter; number it breadth first.
+
+    Raises `_OverBudgetError` when the inner nodes would pass ``max_inner``.
 
     Nodes are split depth first, so only the open cells along one path hold their
     pieces (breadth first, a level of a 5,000-region table held gigabytes); a node's
@@ -614,6 +683,8 @@ def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
                 raise
             stack.append((node, level, solid, candidates))  # the node, less flat pieces
             continue
+        if max_inner is not None and len(children) >= max_inner:
+            raise _OverBudgetError(len(children) + 1, level, len(stack) + 1)
         plane_of[node] = p
         children[node] = (n_nodes, n_nodes + 1)
         stack.append((n_nodes + 1, level + 1, right, candidates))

@@ -155,8 +155,13 @@ def test_fixed_build_for_cortex_m0plus_needs_no_float_data_or_bss(tmp_path: Path
 
 @ARM
 @pytest.mark.parametrize(("budget", "target", "words"), [
-    ({"max_flash_bytes": 1000}, "cortex-m4f", ["max_flash_bytes = 1000 exceeded", "cortex-m4f",
+    # Above the tables' lower bound (3,256 bytes: laws and 3 per inner node), below the
+    # flash (7,920): refused after the compile, by the measured size.
+    ({"max_flash_bytes": 6000}, "cortex-m4f", ["max_flash_bytes = 6000 exceeded", "cortex-m4f",
                                                "rodata"]),
+    # Below the laws alone: refused before the tree grows, whatever the target.
+    ({"max_flash_bytes": 1000}, "host", ["max_flash_bytes = 1000 exceeded by the search "
+                                         "tables alone", "43 laws"]),
     ({"max_instructions": 100}, "cortex-m0plus", ["max_instructions = 100 exceeded",
                                                   "cortex-m0plus"]),
     ({"max_instructions": 100}, "host", ["max_instructions needs", "Cortex-M target"]),

@@ -13,7 +13,7 @@ import pytest
 from conftest import VARIANT_SPECS, daqp_solve, dump_toml, paper_dict, solved, variant
 from empc_gen.build import load
 from empc_gen.emit import render_files, write_directory
-from empc_gen.errors import TreeError
+from empc_gen.errors import BuildError, TreeError
 from empc_gen.explicit import Solution
 from empc_gen.formulate import acceleration_rows, control_points, theta_from
 from empc_gen.polytope import VERTEX_DIM_LIMIT
@@ -144,6 +144,27 @@ def test_a_clipped_point_set_spans_the_cut_polytope() -> None:
             np.unique(np.round(exact, 9), axis=0))
         assert all(np.abs(exact - x).max(axis=1).min() <= 1e-9 for x in found)
         assert all(np.abs(found - x).max(axis=1).min() <= 1e-9 for x in exact)
+
+
+@pytest.mark.parametrize(("name", "outputs"), [("paper", "full"), ("paper", "first_move"),
+                                               ("n5_m2", "full")])
+def test_a_flash_budget_stops_the_tree_at_its_lower_bound(name: str, outputs: str) -> None:
+    """`build_tree(max_table_bytes=...)` refuses exactly when the tables' lower bound (4
+    bytes a float32 law entry, 3 per inner node) of the whole tree passes the budget
+    (n5_m2: two tables, the budget spent by the first counts against the second)."""
+    spec = variant(codegen={"outputs": outputs}, **SPECS[name])
+    solution = solved(spec)
+    whole = build_tree(solution, spec)
+    assert len(whole.tables) == (2 if name == "n5_m2" else 1)
+    bound = sum(t.laws.size * 4 + 3 * int(np.sum(t.node_plane >= 0)) for t in whole.tables)
+    fits = build_tree(solution, spec, max_table_bytes=bound)
+    assert dumps(fits) == dumps(whole)
+    with pytest.raises(BuildError, match=r"\[codegen\] max_flash_bytes = \d+ exceeded by the "
+                       r"search tables alone.*inner nodes"):
+        build_tree(solution, spec, max_table_bytes=bound - 1)
+    laws_only = sum(t.laws.size * 4 for t in whole.tables)
+    with pytest.raises(BuildError, match="at least 0 inner nodes"):
+        build_tree(solution, spec, max_table_bytes=laws_only - 1)
 
 
 def test_first_move_uses_fewer_laws_than_regions() -> None:
