@@ -622,7 +622,7 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: Float
                     progress("  tree: point sets past their limit; growing it again by LPs")
         return _grow(P, [_Piece.of(labels[i], region, len(P))
                          for i, region in enumerate(regions)],
-                     _LPSplitter(P, len(unique)).split, unique, False, progress, max_inner)
+                     _LPSplitter(P).split, unique, False, progress, max_inner)
     except _OverBudgetError as over:
         assert budget is not None
         bound = budget.spent + laws_bytes + NODE_BYTES_MIN * over.inner
@@ -778,6 +778,36 @@ def _no_split(items: list[Any], distinct: set[int], level: int) -> TreeError:
                      f"(laws {sorted(distinct)}, level {level})")
 
 
+def _side_counts(left_of: NDArray[np.bool_], right_of: NDArray[np.bool_],
+                 labels: IntArray) -> tuple[IntArray, IntArray, IntArray, IntArray]:
+    """Per plane (column), the pieces and the distinct laws reaching its left and right.
+
+    ``left_of`` / ``right_of`` have one row per piece; returns (pieces left, pieces
+    right, laws left, laws right).
+    """
+    order = np.argsort(labels, kind="stable")                # pieces grouped by law
+    groups = np.flatnonzero(np.r_[True, np.diff(labels[order]) != 0])
+    laws_left = np.logical_or.reduceat(left_of[order], groups, axis=0).sum(axis=0)
+    laws_right = np.logical_or.reduceat(right_of[order], groups, axis=0).sum(axis=0)
+    return left_of.sum(axis=0), right_of.sum(axis=0), laws_left, laws_right
+
+
+def _best_score(counts: tuple[IntArray, IntArray, IntArray, IntArray], planes: IntArray,
+                eligible: NDArray[np.bool_]) -> int | None:
+    """Return the position of the smallest score among the eligible planes (None: none).
+
+    The score is (max laws on a side, max pieces on a side, laws on both sides, plane).
+    """
+    n_left, n_right, laws_left, laws_right = counts
+    where = np.flatnonzero(eligible)
+    if not len(where):
+        return None
+    first = np.lexsort((planes[where], (laws_left + laws_right)[where],
+                        np.maximum(n_left, n_right)[where],
+                        np.maximum(laws_left, laws_right)[where]))[0]
+    return int(where[first])
+
+
 def _split_points(P: FloatArray, items: list[_Points], distinct: set[int], level: int,
                   candidates: IntArray) -> tuple[int, list[_Points], list[_Points], IntArray]:
     """Choose a node's plane and split its point-set items, every candidate scored exactly.
@@ -790,21 +820,14 @@ def _split_points(P: FloatArray, items: list[_Points], distinct: set[int], level
     """
     left_of = np.array([item.left for item in items])        # (items, candidates)
     right_of = np.array([item.right for item in items])
-    labels = np.array([item.label for item in items])
-    order = np.argsort(labels, kind="stable")                # items grouped by law
-    groups = np.flatnonzero(np.r_[True, np.diff(labels[order]) != 0])
-    n_left, n_right = left_of.sum(axis=0), right_of.sum(axis=0)
-    left_laws = np.logical_or.reduceat(left_of[order], groups, axis=0).sum(axis=0)
-    right_laws = np.logical_or.reduceat(right_of[order], groups, axis=0).sum(axis=0)
+    counts = _side_counts(left_of, right_of, np.array([item.label for item in items]))
+    n_left, n_right = counts[0], counts[1]
     n_items = len(items)
     progress = ((n_left > 0) & (n_right > 0)
                 & ~((n_left == n_items) & (n_right == n_items)))
-    if not np.any(progress):
+    best = _best_score(counts, candidates, progress)
+    if best is None:
         raise _no_split(items, distinct, level)
-    # The score (max laws on a side, max pieces on a side, laws on both sides, plane),
-    # smallest first.
-    best = int(np.lexsort((candidates, left_laws + right_laws, np.maximum(n_left, n_right),
-                           np.maximum(left_laws, right_laws), ~progress))[0])
     p = int(candidates[best])
     keep = (n_left > 0) & (n_right > 0)
     child = candidates[keep]
@@ -896,13 +919,12 @@ class _LPSplitter:
     sharpen the bounds of the planes after it.
     """
 
-    def __init__(self, P: FloatArray, n_laws: int) -> None:
+    def __init__(self, P: FloatArray) -> None:
         self.P = P
         self.A = P[:, :-1]
         self.b = P[:, -1]
         self.tol = _side_band(self.b)
         self.norms = np.linalg.norm(self.A, axis=1)
-        self.n_laws = n_laws
 
     def _known(self, piece: _Piece) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """Return, per plane, whether a known point of the piece is left / right of it."""
@@ -937,19 +959,6 @@ class _LPSplitter:
         known_not[p] = True  # the maximum is within tol (or the piece is empty)
         return False, None
 
-    def _scores(self, L: NDArray[np.bool_], R: NDArray[np.bool_],
-                labels: IntArray) -> list[tuple[int, int, int, int] | None]:
-        """Return each plane's score from these sides (None: no progress)."""
-        onehot = np.zeros((len(labels), self.n_laws), dtype=np.int64)
-        onehot[np.arange(len(labels)), labels] = 1
-        left_laws = (L.T.astype(np.int64) @ onehot > 0).sum(axis=1)
-        right_laws = (R.T.astype(np.int64) @ onehot > 0).sum(axis=1)
-        n_left, n_right = L.sum(axis=0), R.sum(axis=0)
-        n = len(labels)
-        return [None if (n_left[p] == n and n_right[p] == n) else
-                (int(max(left_laws[p], right_laws[p])), int(max(n_left[p], n_right[p])),
-                 int(left_laws[p] + right_laws[p]), p) for p in range(len(self.P))]
-
     def split(self, P: FloatArray, items: list[_Piece], distinct: set[int], level: int,
               candidates: IntArray) -> tuple[int, list[_Piece], list[_Piece], IntArray]:
         """Choose a node's plane among the candidates and split its pieces.
@@ -964,16 +973,23 @@ class _LPSplitter:
         exact: dict[int, tuple[NDArray[np.bool_], NDArray[np.bool_]]] = {}
         best: tuple[tuple[int, int, int, int], int] | None = None
         one_sided: list[int] = []
+        allowed = np.zeros(len(P), dtype=bool)
+        allowed[candidates] = True
+        planes = np.arange(len(P))
+        n = len(items)
         while True:
-            bounds = self._scores(L, R, labels)
-            open_ = [bounds[p] for p in candidates.tolist()
-                     if bounds[p] is not None and p not in exact]
-            if not open_:
+            counts = _side_counts(L, R, labels)      # lower bounds from the known sides
+            n_left, n_right, laws_left, laws_right = counts
+            progress = ~((n_left == n) & (n_right == n))
+            at = _best_score(counts, planes, allowed & progress)
+            if at is None:
                 break
-            bound = min(open_)
+            bound = (int(max(laws_left[at], laws_right[at])), int(max(n_left[at], n_right[at])),
+                     int(laws_left[at] + laws_right[at]), at)
             if best is not None and best[0] <= bound:
                 break
-            p = bound[3]
+            p = at
+            allowed[p] = False
             for i, piece in enumerate(items):
                 for to_right, sides in ((False, L), (True, R)):
                     if not sides[i, p]:

@@ -275,3 +275,27 @@ def test_fast_bench_spec_solves_exactly(name: str) -> None:
     assert row.overlaps == 0
     assert row.worst_rel_error is not None and row.worst_rel_error <= 1e-8
     assert row.ok
+
+
+@pytest.mark.slow
+def test_bench_builds_and_flies_a_sweep_spec() -> None:
+    """bench/sweep.py's `build_and_fly` on `degree=6` (157 regions per axis): the tree it
+    reports is `build_tree`'s, and the compiled C flies the paper's scenario with every
+    tick OK, settling, within float32 rounding of the Python law."""
+    from empc_gen.explicit import solve
+    from empc_gen.formulate import formulate
+    from empc_gen.spec import parse_spec
+    from empc_gen.sweep import apply
+    from empc_gen.tree import build_tree
+
+    settings = BENCH.SPECS["degree=6"]
+    got = BENCH.build_and_fly(paper_dict(), settings)
+    assert "build_error" not in got, got.get("build_error")
+    spec = parse_spec(apply(paper_dict(), combination(settings).settings), source="degree=6")
+    tree = build_tree(solve(formulate(spec)), spec)
+    assert got["tree"]["nodes"] == sum(len(t.node_plane) for t in tree.tables)
+    assert got["tree"]["depth"] == max(t.depth for t in tree.tables)
+    flight = got["flight"]
+    assert flight["status_counts"] == {"0": flight["ticks"]} and flight["ticks"] == 1601
+    assert flight["settle_time_s"] is not None and flight["final_error_m"] < 0.05
+    assert flight["max_c_python_accel_diff_mps2"] < 1e-3
