@@ -648,13 +648,12 @@ def _grow(P: FloatArray, root: list[Any], split: Any, unique: list[FloatArray],
           max_inner: int | None = None) -> Table:
     """Grow the tree from the root's items with one node splitter; number it breadth first.
 
-    Raises `_OverBudgetError` when the inner nodes would pass ``max_inner``.
-
     Nodes are split depth first, so only the open cells along one path hold their
-    pieces (breadth first, a level of a 5,000-region table held gigabytes); a node's
-    split depends on its own pieces alone, so the order changes nothing but memory.
-    Nodes, and the planes in the order they are first used, are then numbered breadth
-    first, children side by side.
+    pieces (breadth first, the 4,679-region table of `horizon_s=5,degree=7,
+    check_points=15` held 2.6 GB); a node's split depends on its own pieces alone, so
+    the order changes nothing but memory. Nodes, and the planes in the order they are
+    first used, are then numbered breadth first, children side by side. Raises
+    `_OverBudgetError` when the inner nodes would pass ``max_inner``.
     """
     children: dict[int, tuple[int, int]] = {}      # inner node -> (left, right) child
     plane_of: dict[int, int] = {}                  # inner node -> index in P
@@ -833,22 +832,23 @@ def _split_points(P: FloatArray, items: list[_Points], distinct: set[int], level
     child = candidates[keep]
     left_of, right_of = left_of[:, keep], right_of[:, keep]
     a, b = P[p, :-1], P[p, -1]
-    sides: list[list[Any]] = [[], []]
-    cut: list[tuple[int, int, FloatArray]] = []      # (item, label, clipped points)
+    # Per side, in the items' order: an uncut item, or the index of its cut piece in `cut`.
+    sides: list[list[_Points | int]] = [[], []]
+    cut: list[tuple[int, FloatArray]] = []           # (label, clipped points)
     for i, item in enumerate(items):
-        on = (bool(items[i].left[best]), bool(items[i].right[best]))
+        on = (bool(item.left[best]), bool(item.right[best]))
         for side in (0, 1):
             if not on[side]:
                 continue
             if on[1 - side]:
-                cut.append((i, item.label, _clip(item.points, a, b, side == 0)))
+                cut.append((item.label, _clip(item.points, a, b, side == 0)))
                 sides[side].append(len(cut) - 1)
             else:
                 sides[side].append(_Points(item.label, item.points, left_of[i], right_of[i]))
     if cut:
-        cut_left, cut_right = _reach(P, [pts for _, _, pts in cut], child)
+        cut_left, cut_right = _reach(P, [pts for _, pts in cut], child)
     pieces = [[entry if isinstance(entry, _Points) else
-               _Points(cut[entry][1], cut[entry][2], cut_left[entry], cut_right[entry])
+               _Points(cut[entry][0], cut[entry][1], cut_left[entry], cut_right[entry])
                for entry in side] for side in sides]
     return p, pieces[0], pieces[1], child
 
@@ -979,13 +979,14 @@ class _LPSplitter:
         n = len(items)
         while True:
             counts = _side_counts(L, R, labels)      # lower bounds from the known sides
-            n_left, n_right, laws_left, laws_right = counts
-            progress = ~((n_left == n) & (n_right == n))
+            on_left, on_right, laws_left, laws_right = counts
+            progress = ~((on_left == n) & (on_right == n))
             at = _best_score(counts, planes, allowed & progress)
             if at is None:
                 break
-            bound = (int(max(laws_left[at], laws_right[at])), int(max(n_left[at], n_right[at])),
-                     int(laws_left[at] + laws_right[at]), at)
+            bound = (int(max(laws_left[at], laws_right[at])),
+                     int(max(on_left[at], on_right[at])), int(laws_left[at] + laws_right[at]),
+                     at)
             if best is not None and best[0] <= bound:
                 break
             p = at
