@@ -14,7 +14,7 @@ from empc_gen.build import load
 from empc_gen.cli import main
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import SpecError
-from empc_gen.sim.flight import flatness, fly, metrics
+from empc_gen.sim.flight import SimulationError, flatness, fly, metrics
 from empc_gen.sim.quadrotor import E3, Airframe, Quadrotor, rotation
 from empc_gen.sim.scenario import Scenario, load_scenario, parse_scenario
 from empc_gen.sim.sensors import Latency, MeasurementNoise
@@ -697,3 +697,51 @@ def test_reference_sweep_references_have_the_continuity_they_claim() -> None:
         jumps[joints] = worst[2]
     assert jumps["C2"] < 1e-5
     assert jumps["C1"] > 0.05
+
+
+def test_domain_margin_is_the_distance_outside_the_box_and_rows() -> None:
+    """Against the closed form on the paper's box (|theta_i| <= 1000, no rows)."""
+    from empc_gen.sim.flight import domain_margin
+
+    spec = load_spec(PAPER_TOML)
+    tree = build_tree(solved(spec), spec)
+    theta = np.zeros(tree.n_theta)
+    assert domain_margin(tree, theta) == -1000.0
+    theta[3] = 1000.5
+    assert domain_margin(tree, theta) == 0.5
+    theta[3], theta[7] = -999.0, -1002.0
+    assert domain_margin(tree, theta) == 2.0
+
+
+def test_a_flight_to_the_edge_of_the_domain_flies_and_a_real_mismatch_stops(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """theta_box = 100 m: the paper's reference ends on the edge of the box, where the C
+    (float32) and Python (float64) may each put theta on either side; that is no error
+    (it was, "t = 23.00 s: C status 0, Python -2", found by bench/sweep.py's flights).
+    A disagreement away from the edge still stops the flight."""
+    from empc_gen.sim.flight import domain_margin, edge_tol
+
+    data = paper_dict()
+    data["domain"]["theta_box"] = 100.0
+    spec, scenario = parse_spec(data, source="box100"), parse_scenario(data, "box100")
+    tree = build_tree(solved(spec), spec)
+    controller = load(write_directory(render_files(tree, spec), tmp_path / "c"))
+    seen: list[float] = []
+
+    class Watched:  # the tree, its first move watched (or replaced)
+        def __init__(self, first_move) -> None:
+            self.first_move = first_move
+
+        def __getattr__(self, name: str):
+            return getattr(tree, name)
+
+    def watched(theta):
+        seen.append(abs(domain_margin(tree, theta)) / edge_tol(tree, theta, 2.0**-24))
+        return tree.first_move(theta)
+
+    log = fly(spec, scenario, controller, Watched(watched))
+    assert len(log.rows) == 1601
+    assert min(seen) <= 1.0           # the flight did pass within the band of the edge
+    outside = Watched(lambda theta: (-2, np.zeros(2)))  # "out of the domain" at the start
+    with pytest.raises(SimulationError, match="C status 0, Python -2"):
+        fly(spec, scenario, controller, outside, duration_s=1.0)

@@ -30,7 +30,7 @@ from empc_gen.sim.scenario import Scenario
 from empc_gen.sim.sensors import Latency, MeasurementNoise
 from empc_gen.sim.wind import Wind
 from empc_gen.spec import Spec
-from empc_gen.tree import SearchTree
+from empc_gen.tree import STATUS_DOMAIN, STATUS_OK, SearchTree
 
 if TYPE_CHECKING:  # implicit.py uses this module's flatness
     from empc_gen.sim.implicit import OnlineController
@@ -240,6 +240,9 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineControlle
         raise SimulationError("a fixed-point spec flies its compiled controller only")
     fixed_bound = (float(controller.report["error_bound"]["wide"]["step_first_move_mps2"])
                    if isinstance(controller, Controller) and fixed else 0.0)
+    # theta's resolution in the C: the real's unit roundoff, or one step of its Q format
+    theta_unit = (2.0 ** -controller.api_q["theta"] if fixed and isinstance(controller, Controller)
+                  else u)
     for tick in range(ticks):
         t = tick / rate                                   # exact tick times: k / rate
         position, velocity, attitude = vehicle.position, vehicle.velocity, vehicle.attitude
@@ -281,7 +284,12 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineControlle
         theta = step_theta(spec, seen[:2], seen[2:], seen_reference,
                            since_measurement(before.earlier, before.command), estimate)
         status, accel_py = tree.first_move(theta)
-        if status == 0:
+        if command.status != status and not (
+                {command.status, status} == {STATUS_OK, STATUS_DOMAIN}
+                and abs(domain_margin(tree, theta)) <= edge_tol(tree, theta, theta_unit)):
+            raise SimulationError(f"t = {t:.2f} s: C status {command.status}, Python {status}")
+        diff = 0.0
+        if status == command.status == STATUS_OK:
             tol = agreement_tol if agreement_tol is not None else (
                 fixed_bound if fixed else max(
                     1e-9, 20 * float(np.max(_accel_bound(tree, theta, u)))))
@@ -289,10 +297,6 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineControlle
             if diff > tol:
                 raise SimulationError(f"t = {t:.2f} s: C and Python first moves differ by "
                                       f"{diff:.3g} m/s^2 (> {tol:.3g})")
-        else:
-            diff = 0.0
-        if command.status != status:
-            raise SimulationError(f"t = {t:.2f} s: C status {command.status}, Python {status}")
         w = scenario.trajectory.position(t)
         wv = reference_velocity(scenario.trajectory, t)
         row = [t, *position, *velocity[:2], *w, *wv, *command.accel, command.roll,
@@ -324,6 +328,30 @@ def _quantised(controller: Controller, values: FloatArray) -> FloatArray:
     q = 2.0 ** controller.api_q["theta"]
     return np.asarray(controller.to_c(values, "theta"), dtype=float).reshape(
         np.shape(values)) / q
+
+
+def domain_margin(tree: SearchTree, theta: FloatArray) -> float:
+    """Return how far theta lies outside the domain (negative: inside), in theta's units.
+
+    The largest of ``theta - theta_ub``, ``theta_lb - theta`` and ``D theta - d``.
+    """
+    rows = [theta - tree.theta_ub, tree.theta_lb - theta]
+    if len(tree.d):
+        rows.append(tree.D @ theta - tree.d)
+    return float(np.max(np.concatenate(rows)))
+
+
+def edge_tol(tree: SearchTree, theta: FloatArray, unit: float) -> float:
+    """Return the band about the domain's boundary where the C and Python may disagree.
+
+    The C forms theta from its inputs in its own arithmetic (a few operations per entry:
+    lam1 = x + (T/n) v) and tests the domain there; Python tests theta in float64. Within
+    ``16 unit (1 + |theta|_inf max(1, |D|_inf))`` of the boundary either answer is right
+    (the paper's scenario ends on the edge of a 100 m box: at t = 23 s the C, in float32,
+    found theta inside and Python outside).
+    """
+    scale = max(1.0, float(np.abs(tree.D).sum(axis=1).max())) if len(tree.d) else 1.0
+    return 16.0 * unit * (1.0 + float(np.abs(theta).max()) * scale)
 
 
 def _accel_bound(tree: SearchTree, theta: FloatArray, u: float) -> FloatArray:
