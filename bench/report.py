@@ -302,7 +302,10 @@ def flights(specs: Sequence[Section]) -> list[str]:
     lines = ["", "Each spec built as `empc-gen sim` builds it (search tree, C files, host "
              "compile: build s) and flown through the compiled C on the builtin plant, the "
              "paper's scenario at 50 Hz (ticks with status OK of all; steady RMS and final "
-             "error as in metrics.json, empty where the flight never settles):", ""]
+             "error as in metrics.json, empty where the flight never settles). The other "
+             "ticks are the C's ERR_DOMAIN: the scenario leaves that spec's domain (a 10 m or "
+             "100 m box against a 100 m path, a 5 m box about a vehicle starting 12 m off), and "
+             "the step returns its hover command there:", ""]
     lines += table(["spec", "build s", "table bytes", "ticks OK", "settle s", "steady RMS mm",
                     "final error mm", "max command m/s²", "C − Python m/s²"], rows)
     if skipped:
@@ -571,10 +574,9 @@ SECTIONS: tuple[tuple[str, str, str, Renderer], ...] = (
      "each after a garbage collection (PPOPT: one run in a fresh subprocess). "
      "\"Reduced parameters\" is the dimension of each block "
      "problem after the invariant directions are removed. Tree nodes, depth and table bytes "
-     "(float32, all blocks) are those of `empc-gen sweep --build`, for the specs whose "
-     "blocks have at most 400 regions each (– for the others: the tree of "
-     "`degree=6,check_points=12`, 987 regions per block, had not finished after 7 minutes). "
-     "PPOPT's LP backend is "
+     "(float32, all blocks) are those of the controller `empc-gen sim` builds, for the specs "
+     "whose blocks have at most 5,000 regions each (all of this list); the second table "
+     "is that build and its flight. PPOPT's LP backend is "
      "glpk, its default and the fastest of those installed: with Gurobi's LPs the paper's "
      "axis took 0.87 s against 0.17 s and `degree=6` 2.39 s against 0.48 s (2026-12-17, "
      "this machine); PPOPT 1.6.12 has no DAQP LP backend, and its QP backend (Gurobi, "

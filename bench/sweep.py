@@ -52,7 +52,7 @@ PPOPT_LIMIT_S = 600.0
 FAST_S = 60.0  # "the largest spec that solves within a minute"
 REPEATS = 5  # solves per spec that solves within REPEAT_BELOW_S; solve_seconds is the median
 REPEAT_BELOW_S = 10.0
-TREE_MAX_REGIONS = 1000  # built and flown where no block has more regions than this
+TREE_MAX_REGIONS = 5000  # built and flown where no block has more regions than this
 FLIGHT_FIGURES = ("status_counts", "settle_time_s", "tracking_rms_m", "steady_rms_m",
                   "final_error_m", "max_accel_cmd_mps2", "max_c_python_accel_diff_mps2")
 
@@ -77,6 +77,10 @@ SPECS |= {
     "check_points=10,asymmetric,weights": {"mpc.check_points": 10, **ASYM, **WEIGHTS},
     "horizon_s=5,degree=7,check_points=15": {"mpc.horizon_s": 5.0, "mpc.degree": 7,
                                              "mpc.check_points": 15},
+    # the largest found within a minute (17,815 regions per axis in 16 s; check_points=20
+    # passes [solver] max_regions = 20,000 and is refused); its tree is not built
+    "horizon_s=5,degree=8,check_points=18": {"mpc.horizon_s": 5.0, "mpc.degree": 8,
+                                             "mpc.check_points": 18},
     "horizon_s=0.2,theta_box=1e5": {"mpc.horizon_s": 0.2, "domain.theta_box": 1e5},
     # 7 reduced parameters per block: no vertex enumeration, the LP paths throughout
     "degree=7,reference_degree=5,relative_box=30": {"mpc.degree": 7, "mpc.reference_degree": 5,
