@@ -291,9 +291,12 @@ def flights(specs: Sequence[Section]) -> list[str]:
             continue
         counts = f.get("status_counts") or {}
         ok = counts.get("0", counts.get(0, 0))
+        others = ", ".join(f"{count(n)} at {s}" for s, n in sorted(counts.items())
+                           if str(s) != "0")
         rows.append([name, number(r.get("build_seconds"), ".1f"),
                      count((r.get("tree") or {}).get("table_bytes")),
-                     f"{count(ok)} / {count(f.get('ticks'))}",
+                     f"{count(ok)} / {count(f.get('ticks'))}" + (f" ({others})" if others
+                                                                  else ""),
                      number(f.get("settle_time_s"), ".2f"), mm(f.get("steady_rms_m")),
                      mm(f.get("final_error_m")), number(f.get("max_accel_cmd_mps2"), ".3g"),
                      number(f.get("max_c_python_accel_diff_mps2"), ".1e")])
@@ -302,10 +305,10 @@ def flights(specs: Sequence[Section]) -> list[str]:
     lines = ["", "Each spec built as `empc-gen sim` builds it (search tree, C files, host "
              "compile: build s) and flown through the compiled C on the builtin plant, the "
              "paper's scenario at 50 Hz (ticks with status OK of all; steady RMS and final "
-             "error as in metrics.json, empty where the flight never settles). The other "
-             "ticks are the C's ERR_DOMAIN: the scenario leaves that spec's domain (a 10 m or "
-             "100 m box against a 100 m path, a 5 m box about a vehicle starting 12 m off), and "
-             "the step returns its hover command there:", ""]
+             "error as in metrics.json, empty where the flight never settles). Ticks not OK "
+             "are counted by status beside them; ERR_DOMAIN (-2) is the scenario leaving that "
+             "spec's domain (a 100 m path, starting 12 m off), where the step returns its "
+             "hover command:", ""]
     lines += table(["spec", "build s", "table bytes", "ticks OK", "settle s", "steady RMS mm",
                     "final error mm", "max command m/s²", "C − Python m/s²"], rows)
     if skipped:
