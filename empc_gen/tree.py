@@ -463,14 +463,17 @@ def _block_laws(solution: Solution, spec: Spec) -> Iterator[
 class _Budget:
     """The flash budget a tree grows against: `build_tree`'s ``max_table_bytes``.
 
-    ``spent`` is the lower bound of the tables already built; a table's own bound is its
-    laws (``store`` bytes a number) and `NODE_BYTES_MIN` per inner node.
+    ``spent`` is the lower bound (`tables`) of the tables already built.
     """
 
     max_bytes: int
     store: int
     source: str
     spent: int = 0
+
+    def tables(self, law_entries: int, inner_nodes: int) -> int:
+        """Return a lower bound of a table's bytes: its laws and `NODE_BYTES_MIN` a node."""
+        return law_entries * self.store + NODE_BYTES_MIN * inner_nodes
 
 
 NODE_BYTES_MIN = 3  # an inner node's plane index and two child references, a byte each at least
@@ -526,9 +529,8 @@ def build_tree(solution: Solution, spec: Spec, *,
             regions = solution.solutions[block.problem].regions
             table = _build_table(regions, laws, lo[rows], hi[rows], progress, budget)
             if budget is not None:
-                budget = dataclasses.replace(budget, spent=budget.spent + table.laws.size
-                                             * budget.store + NODE_BYTES_MIN * int(
-                                                 np.sum(table.node_plane >= 0)))
+                budget = dataclasses.replace(budget, spent=budget.spent + budget.tables(
+                    table.laws.size, int(np.sum(table.node_plane >= 0))))
             tables.append(dataclasses.replace(table, cells=tuple(
                 Cell(E=r.E, e=r.e, law=law) for r, law in zip(regions, laws, strict=True))))
         blocks.append(BlockMap(theta_index=np.array(block.theta_index), out_index=np.array(rows),
@@ -608,7 +610,7 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: Float
         -1, regions[0].E.shape[1] + 1)
     max_inner = None
     if budget is not None:
-        laws_bytes = len(unique) * unique[0].size * budget.store
+        laws_bytes = budget.tables(len(unique) * unique[0].size, 0)
         max_inner = (budget.max_bytes - budget.spent - laws_bytes) // NODE_BYTES_MIN
     try:
         if max_inner is not None and max_inner < 0:
@@ -625,7 +627,7 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: Float
                      _LPSplitter(P).split, unique, False, progress, max_inner)
     except _OverBudgetError as over:
         assert budget is not None
-        bound = budget.spent + laws_bytes + NODE_BYTES_MIN * over.inner
+        bound = budget.spent + budget.tables(len(unique) * unique[0].size, over.inner)
         raise BuildError(
             f"{budget.source}: [codegen] max_flash_bytes = {budget.max_bytes} exceeded by the "
             f"search tables alone: {len(regions)} regions, {len(unique)} laws ({laws_bytes} "
@@ -791,12 +793,22 @@ def _side_counts(left_of: NDArray[np.bool_], right_of: NDArray[np.bool_],
     return left_of.sum(axis=0), right_of.sum(axis=0), laws_left, laws_right
 
 
+Score = tuple[int, int, int, int]
+
+
+def _score(counts: tuple[IntArray, IntArray, IntArray, IntArray], at: int,
+           plane: int) -> Score:
+    """Return a plane's score from `_side_counts` (column ``at``); the smallest splits.
+
+    (max laws on a side, max pieces on a side, laws on both sides, plane).
+    """
+    n_left, n_right, laws_left, laws_right = (int(c[at]) for c in counts)
+    return (max(laws_left, laws_right), max(n_left, n_right), laws_left + laws_right, plane)
+
+
 def _best_score(counts: tuple[IntArray, IntArray, IntArray, IntArray], planes: IntArray,
                 eligible: NDArray[np.bool_]) -> int | None:
-    """Return the position of the smallest score among the eligible planes (None: none).
-
-    The score is (max laws on a side, max pieces on a side, laws on both sides, plane).
-    """
+    """Return the position of the smallest `_score` among the eligible planes (None: none)."""
     n_left, n_right, laws_left, laws_right = counts
     where = np.flatnonzero(eligible)
     if not len(where):
@@ -971,7 +983,7 @@ class _LPSplitter:
         L = np.array([k[0] for k in known]).reshape(len(items), len(P))
         R = np.array([k[1] for k in known]).reshape(len(items), len(P))
         exact: dict[int, tuple[NDArray[np.bool_], NDArray[np.bool_]]] = {}
-        best: tuple[tuple[int, int, int, int], int] | None = None
+        best: tuple[Score, int] | None = None
         one_sided: list[int] = []
         allowed = np.zeros(len(P), dtype=bool)
         allowed[candidates] = True
@@ -979,15 +991,11 @@ class _LPSplitter:
         n = len(items)
         while True:
             counts = _side_counts(L, R, labels)      # lower bounds from the known sides
-            on_left, on_right, laws_left, laws_right = counts
-            progress = ~((on_left == n) & (on_right == n))
+            progress = ~((counts[0] == n) & (counts[1] == n))
             at = _best_score(counts, planes, allowed & progress)
             if at is None:
                 break
-            bound = (int(max(laws_left[at], laws_right[at])),
-                     int(max(on_left[at], on_right[at])), int(laws_left[at] + laws_right[at]),
-                     at)
-            if best is not None and best[0] <= bound:
+            if best is not None and best[0] <= _score(counts, at, at):
                 break
             p = at
             allowed[p] = False
@@ -999,15 +1007,14 @@ class _LPSplitter:
                         if x is not None:
                             self._add_point(piece, x, i, L, R)
             exact[p] = (L[:, p].copy(), R[:, p].copy())
-            n_left, n_right = int(L[:, p].sum()), int(R[:, p].sum())
+            sides_p = _side_counts(L[:, p:p + 1], R[:, p:p + 1], labels)
+            n_left, n_right = int(sides_p[0][0]), int(sides_p[1][0])
             if n_left == 0 or n_right == 0:
                 one_sided.append(p)
                 continue
-            if n_left == len(items) and n_right == len(items):
+            if n_left == n and n_right == n:
                 continue
-            left_laws = len(set(labels[L[:, p]].tolist()))
-            right_laws = len(set(labels[R[:, p]].tolist()))
-            score = (max(left_laws, right_laws), max(n_left, n_right), left_laws + right_laws, p)
+            score = _score(sides_p, 0, p)
             if best is None or score < best[0]:
                 best = (score, p)
         if best is None:
