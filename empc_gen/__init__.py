@@ -13,13 +13,15 @@ from typing import TYPE_CHECKING, Any
 from empc_gen.errors import EmpcError, FormulationError, SolverError, SpecError, TrajectoryError
 from empc_gen.formulate import MPQP, formulate, theta_from
 from empc_gen.spec import Spec, load_spec, parse_spec
+from empc_gen.version import __version__
 
 if TYPE_CHECKING:
-    from empc_gen.explicit import Solution, solve
+    from empc_gen.explicit import solve
     from empc_gen.pipeline import BuildReport, generate
+    from empc_gen.solution import Solution
 
 _LAZY = {"generate": "empc_gen.pipeline", "BuildReport": "empc_gen.pipeline",
-         "solve": "empc_gen.explicit", "Solution": "empc_gen.explicit"}
+         "solve": "empc_gen.explicit", "Solution": "empc_gen.solution"}
 
 
 def __getattr__(name: str) -> Any:
@@ -41,6 +43,7 @@ __all__ = [
     "Spec",
     "SpecError",
     "TrajectoryError",
+    "__version__",
     "formulate",
     "generate",
     "load_spec",
@@ -48,4 +51,3 @@ __all__ = [
     "solve",
     "theta_from",
 ]
-__version__ = "0.2.0"

@@ -39,7 +39,8 @@ def to_fixed(values: Any, q: int) -> NDArray[np.int64]:
     """Return round(x 2^q) saturated to +-(2^31 - 1), NaN as 0: the fixed-point API's input."""
     with np.errstate(invalid="ignore", over="ignore"):
         scaled = np.nan_to_num(np.asarray(values, dtype=float).reshape(-1) * 2.0**q, nan=0.0)
-    return np.clip(np.round(scaled), -(2**31 - 1), 2**31 - 1).astype(np.int64)
+    out: NDArray[np.int64] = np.clip(np.round(scaled), -(2**31 - 1), 2**31 - 1).astype(np.int64)
+    return out
 
 
 @dataclass(frozen=True)

@@ -20,12 +20,12 @@ from empc_gen.emit import (
     staging_directory,
 )
 from empc_gen.errors import EmpcError, SolverInternalError
-from empc_gen.explicit import Solution
 from empc_gen.formulate import MPQP, formulate
+from empc_gen.solution import Solution
 from empc_gen.spec import Spec, load_spec
 from empc_gen.templating import render
-from empc_gen.tree import describe as describe_tree
-from empc_gen.tree import load as load_tree
+from empc_gen.tree.empc_file import describe as describe_tree
+from empc_gen.tree.empc_file import load as load_tree
 from empc_gen.verify import verify
 
 EXIT_USER_ERROR = 2

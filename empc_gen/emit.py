@@ -24,19 +24,15 @@ from typing import Any
 
 import numpy as np
 
-from empc_gen import __version__, bezier, estimator, fixed
+from empc_gen import bezier, estimator, fixed
+from empc_gen.capi import C_TYPES, LIBM, STATUS_CODES, STORE_BYTES
 from empc_gen.errors import BuildError
 from empc_gen.layout import Layout, layout
 from empc_gen.spec import Spec
 from empc_gen.templating import render
-from empc_gen.tree import STATUS_CODES, SearchTree, dumps
-
-C_TYPES = {"float32": "float", "float64": "double", "fixed": "int32_t"}
-LIBM = {
-    "float32": {"sqrt": "sqrtf", "sin": "sinf", "cos": "cosf", "asin": "asinf", "atan": "atanf"},
-    "float64": {"sqrt": "sqrt", "sin": "sin", "cos": "cos", "asin": "asin", "atan": "atan"},
-}
-STORE_BYTES = {"float32": 4, "float64": 8, "fixed": 4}
+from empc_gen.tree.empc_file import dumps
+from empc_gen.tree.model import SearchTree
+from empc_gen.version import __version__
 
 
 def c_real(value: float, real: str) -> str:

@@ -38,9 +38,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from empc_gen.bezier import FloatArray
+from empc_gen.capi import STATUS_NONFINITE, STATUS_OK
 from empc_gen.formulate import theta_from
 from empc_gen.spec import N_AXES, Spec
-from empc_gen.tree import STATUS_NONFINITE, STATUS_OK
 
 
 @dataclass(frozen=True)

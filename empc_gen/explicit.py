@@ -31,13 +31,10 @@ from __future__ import annotations
 
 import itertools
 import time
-import warnings
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
 from enum import StrEnum
 
-import cvxpy as cp
 import daqp
 import numpy as np
 from numpy.typing import NDArray
@@ -47,6 +44,7 @@ from empc_gen.bezier import FloatArray
 from empc_gen.coverage import facet_holes, uncovered_points
 from empc_gen.errors import RegionLimitError, SolverError, SolverInternalError
 from empc_gen.formulate import MPQP
+from empc_gen.oracle import ClarabelQP
 from empc_gen.polytope import (
     chebyshev_ball,
     count_programs,
@@ -62,9 +60,9 @@ from empc_gen.region import (
     CriticalRegion,
     IntArray,
     RegionLocator,
-    law_key,
 )
-from empc_gen.structure import ReducedProblem, Structure, decompose
+from empc_gen.solution import ProblemSolution, Solution, SolveStats
+from empc_gen.structure import ReducedProblem, decompose
 
 Progress = Callable[[str], None]
 
@@ -74,144 +72,6 @@ class Certify(StrEnum):
 
     AUTO = "auto"
     LP = "lp"
-
-
-@dataclass(frozen=True)
-class SolveStats:
-    """What one solve did."""
-
-    regions: int
-    graph_steps: int
-    oracle_calls: int
-    holes_filled: int
-    lps: int
-    seconds: float
-    coverage: str
-    thin_regions: int = 0
-    smallest_radius: float = 0.0
-
-
-
-@dataclass(frozen=True, eq=False)
-class ProblemSolution:
-    """All critical regions of one reduced problem."""
-
-    problem: ReducedProblem
-    regions: tuple[CriticalRegion, ...]
-    stats: SolveStats
-    tol: float
-
-    locator: RegionLocator = field(init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "locator",
-                           RegionLocator.of(self.regions, self.problem.n_theta))
-
-    def locate(self, rho: FloatArray) -> int:
-        """Return the index of the region that contains rho best (largest worst slack)."""
-        return self.locator.best(rho)
-
-
-@dataclass(frozen=True, eq=False)
-class Solution:
-    """The explicit solution of the paper's mpQP, in the paper's coordinates."""
-
-    mpqp: MPQP
-    structure: Structure
-    solutions: tuple[ProblemSolution, ...]
-    seconds: float
-    tolerance: float = field(default=1e-7)
-
-    @property
-    def n_regions(self) -> int:
-        """Number of critical regions of the whole problem (product over its blocks)."""
-        return int(np.prod([len(self.solutions[b.problem].regions)
-                            for b in self.structure.blocks]))
-
-    @property
-    def n_laws(self) -> int:
-        """Number of distinct affine laws over the distinct problems (1e-9 relative keys)."""
-        keys = set()
-        for index, sol in enumerate(self.solutions):
-            for region in sol.regions:
-                keys.add((index, law_key(np.hstack([region.K, region.k[:, None]]))))
-        return len(keys)
-
-    @property
-    def n_facets(self) -> int:
-        """Number of facets over the regions of the distinct problems."""
-        return sum(len(r.e) for sol in self.solutions for r in sol.regions)
-
-    def summary(self) -> str:
-        """Return a one-paragraph summary: regions, laws, facets, blocks, time."""
-        blocks = self.structure.blocks
-        per = " x ".join(str(len(self.solutions[b.problem].regions)) for b in blocks)
-        lines = [
-            f"regions: {self.n_regions} ({per} over {len(blocks)} block(s), "
-            f"{len(self.solutions)} distinct problem(s) solved)",
-            f"distinct laws: {self.n_laws}, facets: {self.n_facets}, "
-            f"invariant directions removed per block: "
-            f"{', '.join(str(b.n_invariant) for b in blocks)}",
-        ]
-        for index, sol in enumerate(self.solutions):
-            st = sol.stats
-            lines.append(f"problem {index + 1}: {st.regions} regions, {sol.problem.n_theta} "
-                         f"parameters, {st.graph_steps} facet steps, {st.oracle_calls} QP oracle "
-                         f"calls, {st.holes_filled} holes filled, {st.lps} LPs, "
-                         f"{st.seconds:.2f} s; coverage {st.coverage}")
-            if st.thin_regions:
-                lines.append(f"  {st.thin_regions} region(s) thinner than the tolerance "
-                             f"({sol.tol:.3g}) kept where they fill a gap; smallest "
-                             f"inscribed radius {st.smallest_radius:.3g}")
-        lines.append(f"time: {self.seconds:.2f} s")
-        return "\n".join(lines)
-
-    def evaluate(self, theta: FloatArray) -> FloatArray | None:
-        """Return the optimal z at theta, or None where theta is outside the domain."""
-        theta = np.asarray(theta, dtype=float)
-        if not self.mpqp.in_domain(theta, tol=self.tolerance * max(
-                1.0, float(np.abs(self.mpqp.theta_ub).max()))):
-            return None
-        z = np.zeros(self.mpqp.n_z)
-        for block in self.structure.blocks:
-            theta_b = theta[list(block.theta_index)]
-            rho = block.to_reduced @ theta_b
-            sol = self.solutions[block.problem]
-            region = sol.regions[sol.locate(rho)]
-            z[list(block.z_index)] = region.K @ rho + region.k + block.lift @ theta_b
-        return z
-
-    def regions(self) -> Iterator[CriticalRegion]:
-        """Yield every critical region in the paper's coordinates (product of blocks)."""
-        n_theta = self.mpqp.n_theta
-        per_block = []
-        for block in self.structure.blocks:
-            cols = list(block.theta_index)
-            items = []
-            for region in self.solutions[block.problem].regions:
-                keep = region.facet_kind != DOMAIN
-                E = np.zeros((int(keep.sum()), n_theta))
-                E[:, cols] = region.E[keep] @ block.to_reduced
-                K = np.zeros((len(block.z_index), n_theta))
-                K[:, cols] = region.K @ block.to_reduced + block.lift
-                active = tuple(block.constraint_index[i] for i in region.active)
-                items.append((E, region.e[keep], K, region.k, active))
-            per_block.append(items)
-        box_E = np.vstack([np.eye(n_theta), -np.eye(n_theta), self.mpqp.D])
-        box_e = np.concatenate([self.mpqp.theta_ub, -self.mpqp.theta_lb, self.mpqp.d])
-        for combo in itertools.product(*per_block):
-            E = np.vstack([c[0] for c in combo] + [box_E])
-            e = np.concatenate([c[1] for c in combo] + [box_e])
-            K = np.zeros((self.mpqp.n_z, n_theta))
-            k = np.zeros(self.mpqp.n_z)
-            for block, c in zip(self.structure.blocks, combo, strict=True):
-                K[list(block.z_index)] = c[2]
-                k[list(block.z_index)] = c[3]
-            active = tuple(sorted(i for c in combo for i in c[4]))
-            kinds = np.zeros(len(e), dtype=int)
-            yield CriticalRegion(E=E, e=e, K=K, k=k, active=active, facet_kind=kinds,
-                                 facet_index=np.arange(len(e)), center=np.zeros(n_theta),
-                                 radius=0.0)
 
 
 _BASIS_CONDITION = 1e3  # a greedy basis worse conditioned than this is re-chosen by QR
@@ -253,8 +113,8 @@ def _basis_rows(A: FloatArray, rows: list[int]) -> list[int]:
     return sorted(rows[int(i)] for i in perm[:len(basis)])
 
 
-def _constant_rows(W: FloatArray, basis: FloatArray) -> tuple[NDArray[np.bool_], FloatArray,
-                                                               NDArray[np.bool_]]:
+def _constant_rows(W: FloatArray, basis: IntArray) -> tuple[NDArray[np.bool_], FloatArray,
+                                                             NDArray[np.bool_]]:
     """Return which constraints keep a constant slack under the law of a basis, and which 0.
 
     W holds each constraint as ``[a_i, -B_i * scale, -b_i]`` (a stack of problems when
@@ -332,49 +192,6 @@ def _cone_facets(A: FloatArray, active: list[int], basis: list[int]) -> tuple[
         rows_out.append(normal)
         sets.append(tuple(sorted(active[i] for i in np.flatnonzero(np.abs(sign) <= eps))))
     return np.array(rows_out).reshape(-1, r), sets
-
-
-class ClarabelQP:
-    """A parametric QP solved by Clarabel through cvxpy, compiled once (the QP oracle).
-
-    ``min 1/2 z'Hz + (f + F theta)'z  s.t.  Az <= b + B theta``; works for an `MPQP` and
-    for a `ReducedProblem` alike.
-    """
-
-    def __init__(self, problem: MPQP | ReducedProblem, tolerance: float = 1e-10) -> None:
-        self.theta = cp.Parameter(problem.n_theta)
-        self.z = cp.Variable(problem.n_z)
-        chol = np.linalg.cholesky(problem.H)
-        objective = (0.5 * cp.sum_squares(chol.T @ self.z)
-                     + (problem.f + problem.F @ self.theta) @ self.z)
-        self.constraint = problem.A @ self.z <= problem.b + problem.B @ self.theta
-        self.prob = cp.Problem(cp.Minimize(objective), [self.constraint])
-        self.tolerance = tolerance
-        self.calls = 0
-
-    def solve(self, theta: FloatArray, *, accept_inaccurate: bool = False) -> tuple[
-            FloatArray, FloatArray]:
-        """Return (z, multipliers) at theta; refuse infeasible or failed solves."""
-        theta = np.asarray(theta, dtype=float)
-        self.theta.value = theta
-        self.calls += 1
-        tol = self.tolerance
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # cvxpy warns of inaccurate solutions
-            try:
-                self.prob.solve(solver=cp.CLARABEL, tol_gap_abs=tol, tol_gap_rel=tol,
-                                tol_feas=tol)
-            except cp.error.SolverError as exc:
-                raise SolverInternalError(f"QP oracle (Clarabel) failed at theta = "
-                                          f"{theta.tolist()}: {exc}") from None
-        accepted = (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) if accept_inaccurate else (cp.OPTIMAL,)
-        if self.prob.status not in accepted:
-            # every spec the validator accepts is feasible on its whole domain
-            # (docs/formulation.md), so this is the oracle's failure, not the user's
-            raise SolverInternalError(
-                f"QP oracle failed at theta = {theta.tolist()}: {self.prob.status} (the "
-                f"QP is feasible on the whole parameter domain by construction)")
-        return np.asarray(self.z.value), np.asarray(self.constraint.dual_value)
 
 
 class _Explorer:

@@ -72,7 +72,7 @@ from empc_gen.errors import BuildError
 from empc_gen.layout import layout
 from empc_gen.polytope import INFEASIBLE, LP, OPTIMAL
 from empc_gen.spec import N_AXES, Spec
-from empc_gen.tree import Cell, SearchTree, Table
+from empc_gen.tree.model import Cell, SearchTree, Table
 
 INT32_MAX = 2**31 - 1
 API_Q = 16            # yaw, roll, pitch (rad), acceleration (m/s^2) and thrust (N)

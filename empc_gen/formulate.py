@@ -33,7 +33,7 @@ AXES = "xy"
 
 
 def _frozen(array: FloatArray) -> FloatArray:
-    out = np.array(array, dtype=float) + 0.0  # + 0.0 turns -0.0 into 0.0
+    out: FloatArray = np.array(array, dtype=float) + 0.0  # + 0.0 turns -0.0 into 0.0
     out.setflags(write=False)
     return out
 
@@ -254,6 +254,26 @@ def acceleration_rows(spec: Spec) -> FloatArray:
     V = bezier.weight_matrix(mpc.degree)
     return np.vstack([bezier.monomial_row(t, mpc.horizon_s, mpc.degree, 2) @ V
                       for t in mpc.check_times_s])
+
+
+def first_move_rows(spec: Spec, n_z: int, n_theta: int) -> tuple[FloatArray, FloatArray]:
+    """Return the first move ``u0 = W_z z + W_theta theta`` per axis (eq. 14).
+
+    The planned acceleration at t = 0, less the disturbance estimate where theta holds
+    one (the command u = x''(0) - d, which the bounds limit).
+    """
+    row = acceleration_rows(spec)[0]           # tau_u(0) V over [lam0, lam1 | lam2..lamn]
+    n_free = spec.mpc.degree + 1 - N_KNOWN
+    n_ref = spec.mpc.reference_degree + 1
+    W_z = np.zeros((N_AXES, n_z))
+    W_t = np.zeros((N_AXES, n_theta))
+    for axis in range(N_AXES):
+        W_z[axis, axis * n_free:(axis + 1) * n_free] = row[N_KNOWN:]
+        known = N_AXES * n_ref + axis * N_KNOWN
+        W_t[axis, known:known + N_KNOWN] = row[:N_KNOWN]
+        if spec.disturbance is not None:
+            W_t[axis, N_AXES * (n_ref + N_KNOWN) + axis] = -1.0
+    return W_z, W_t
 
 
 def hull_rows(spec: Spec) -> FloatArray:

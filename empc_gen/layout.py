@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from empc_gen.errors import BuildError
-from empc_gen.tree import SearchTree
+from empc_gen.tree.model import SearchTree
 
 
 @dataclass(frozen=True)

@@ -27,10 +27,12 @@ from empc_gen.emit import (
     write_directory,
 )
 from empc_gen.errors import BuildError
-from empc_gen.explicit import Solution, solve
+from empc_gen.explicit import solve
 from empc_gen.formulate import MPQP, formulate
+from empc_gen.solution import Solution
 from empc_gen.spec import Spec, load_spec
-from empc_gen.tree import SearchTree, build_tree
+from empc_gen.tree.growth import build_tree
+from empc_gen.tree.model import SearchTree
 
 Progress = Callable[[str], None]
 

@@ -170,7 +170,7 @@ class Ball:
 
 
 def normalise(E: FloatArray, e: FloatArray, zero_tol: float = 1e-12) -> tuple[
-        FloatArray, FloatArray, FloatArray]:
+        FloatArray, FloatArray, NDArray[np.bool_]]:
     """Scale rows to unit norm; return (E, e, keep) where keep marks non-zero rows.
 
     A zero row ``0 <= e_i`` is dropped when it holds; when it fails the set is empty,

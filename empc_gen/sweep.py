@@ -55,7 +55,7 @@ from empc_gen.errors import BuildError, EmpcError
 from empc_gen.explicit import solve
 from empc_gen.formulate import formulate
 from empc_gen.spec import N_AXES, Spec, load_spec, parse_spec
-from empc_gen.tree import build_tree
+from empc_gen.tree.growth import build_tree
 from empc_gen.verify import compare, realistic_thetas, uniform_thetas
 
 Progress = Callable[[str], None]

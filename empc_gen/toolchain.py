@@ -382,8 +382,8 @@ def make_fragment() -> str:
     ``toolchain.mk.j2``), so the firmware is compiled with the flags the controller was
     sized and counted with.
     """
-    from empc_gen import __version__
     from empc_gen.templating import render
+    from empc_gen.version import __version__
 
     targets = [{"key": name.replace("-", "_")}
                | {k: v if isinstance(v, str) else " ".join(v) for k, v in describe(name).items()}

@@ -22,8 +22,9 @@ from scipy.optimize import nnls
 from empc_gen.bezier import FloatArray
 from empc_gen.coverage import facet_holes
 from empc_gen.errors import SolverError
-from empc_gen.explicit import ClarabelQP, Solution
 from empc_gen.formulate import MPQP, theta_from
+from empc_gen.oracle import ClarabelQP
+from empc_gen.solution import Solution
 from empc_gen.spec import Spec
 
 REALISTIC_SPEED_MPS = 10.0

@@ -25,6 +25,8 @@ def test_wheel_install_finds_templates(tmp_path: Path) -> None:
     (wheel,) = wheels.glob("empc_gen-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert any(n.endswith("empc_gen/templates/info.txt.j2") for n in names)
+    modules = {str(p.relative_to(REPO)) for p in (REPO / "empc_gen").rglob("*.py")}
+    assert modules <= set(names), sorted(modules - set(names))  # every subpackage packaged
 
     site = tmp_path / "site"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",

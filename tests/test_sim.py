@@ -14,7 +14,8 @@ from empc_gen.build import load
 from empc_gen.cli import main
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import SpecError
-from empc_gen.sim.flight import SimulationError, flatness, fly, metrics
+from empc_gen.flatness import attitude as flatness
+from empc_gen.sim.flight import SimulationError, fly, metrics
 from empc_gen.sim.quadrotor import E3, Airframe, Quadrotor, rotation
 from empc_gen.sim.scenario import Scenario, load_scenario, parse_scenario
 from empc_gen.sim.sensors import Latency, MeasurementNoise

@@ -119,7 +119,8 @@ OFFSET_FREE = [
 
 
 @pytest.mark.parametrize(("path", "value", "words"), OFFSET_FREE,
-                         ids=[".".join(b[0]) + f"={b[1]}" for b in OFFSET_FREE])
+                         ids=[".".join(b[0]) + ("=(deleted)" if b[1] is DELETE else f"={b[1]}")
+                              for b in OFFSET_FREE])
 def test_bad_tracking_option_is_refused_with_the_field_named(
         tmp_path: Path, path: tuple[str, ...], value: Any, words: list[str]) -> None:
     data = mutate(path, value, tomllib.loads(OFFSET_FREE_TOML.read_text()))

@@ -12,29 +12,18 @@ import pytest
 
 from conftest import VARIANT_SPECS, daqp_solve, dump_toml, paper_dict, solved, variant
 from empc_gen.build import load
+from empc_gen.capi import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK, STATUS_UNAVAILABLE
 from empc_gen.emit import render_files, write_directory
 from empc_gen.errors import BuildError, TreeError
-from empc_gen.explicit import Solution
 from empc_gen.formulate import acceleration_rows, control_points, theta_from
 from empc_gen.polytope import VERTEX_DIM_LIMIT
+from empc_gen.solution import Solution
 from empc_gen.spec import Spec, load_spec, parse_spec
-from empc_gen.tree import (
-    FORMAT_VERSION,
-    STATUS_DOMAIN,
-    STATUS_NONFINITE,
-    STATUS_OK,
-    STATUS_UNAVAILABLE,
-    SearchTree,
-    _block_laws,
-    _clip,
-    _reach,
-    _relabel_saturated,
-    _relabel_saturated_lp,
-    build_tree,
-    dumps,
-    extreme_points,
-    loads,
-)
+from empc_gen.tree import FORMAT_VERSION, SearchTree, build_tree, dumps, extreme_points, loads
+from empc_gen.tree.growth import _block_laws, _relabel_saturated
+from empc_gen.tree.lp import relabel_saturated_lp
+from empc_gen.tree.points import clip, reach
+from empc_gen.tree.score import side_band
 from empc_gen.verify import realistic_thetas, uniform_thetas
 
 SPECS = {"paper": {}, **VARIANT_SPECS}
@@ -97,31 +86,29 @@ def test_nodes_and_planes_are_numbered_breadth_first(built) -> None:
 
 
 def test_sides_of_point_sets_equal_the_direct_test() -> None:
-    """`_reach` (all sets and planes at once, in chunks) against one set and plane at a
+    """`reach` (all sets and planes at once, in chunks) against one set and plane at a
     time, with planes placed just inside and just outside the side band of a point."""
-    from empc_gen import tree as tree_module
-
     rng = np.random.default_rng(3)
     sets = [rng.normal(size=(int(rng.integers(1, 30)), 4)) * 100.0 for _ in range(60)]
     normals = rng.normal(size=(300, 4))
     offsets = rng.normal(size=300) * 50.0
     for j in range(0, 300, 3):  # a point of a set 0.5 and 1.5 bands from the plane
         point = sets[j % 60][0]
-        band = tree_module._side_band(normals[j] @ point)
+        band = side_band(normals[j] @ point)
         offsets[j] = normals[j] @ point + (0.5 if j % 2 else 1.5) * band
     P = np.column_stack([normals, offsets])
     planes = rng.permutation(300)[:250]
-    left, right = _reach(P, sets, planes)
+    left, right = reach(P, sets, planes)
     for i, pts in enumerate(sets):
         for col, plane in enumerate(planes):
             slack = pts @ P[plane, :-1] - P[plane, -1]
-            band = tree_module._side_band(P[plane, -1])
+            band = side_band(P[plane, -1])
             assert left[i, col] == (slack.min() < -band)
             assert right[i, col] == (slack.max() > band)
 
 
 def test_a_clipped_point_set_spans_the_cut_polytope() -> None:
-    """`_clip` of a rotated 4-cube's corners (and interior points) against the vertices
+    """`clip` of a rotated 4-cube's corners (and interior points) against the vertices
     of the cut cube computed apart, by scipy's halfspace intersection."""
     from scipy.spatial import HalfspaceIntersection
 
@@ -131,7 +118,7 @@ def test_a_clipped_point_set_spans_the_cut_polytope() -> None:
     cloud = np.vstack([signs, rng.uniform(-1, 1, size=(40, 4))]) @ rotation.T
     a, b = rng.normal(size=4), 0.3
     for keep_left in (True, False):
-        kept = _clip(cloud, a, b, keep_left)
+        kept = clip(cloud, a, b, keep_left)
         sign = 1.0 if keep_left else -1.0
         halfspaces = np.vstack([np.hstack([np.vstack([rotation.T, -rotation.T]),
                                            -np.ones((8, 1))]),
@@ -448,15 +435,15 @@ def test_tables_too_large_for_point_sets_are_grown_by_lps_to_the_same_tree(
     same tree, byte for byte (what a spec with thin 5-parameter regions relies on,
     `degree = 6, reference_degree = 5` with [disturbance] and hull bounds, whose point
     sets grew to 4 GiB before the vertex sets were pruned in whitened coordinates)."""
-    import empc_gen.tree as tree_module
+    from empc_gen.tree import growth, points
 
     spec = variant()
     solution = solved(spec)
     by_points = build_tree(solution, spec)
-    monkeypatch.setattr(tree_module, "_MAX_CROSSINGS", 4)
+    monkeypatch.setattr(points, "MAX_CROSSINGS", 4)
     calls = []
-    grow = tree_module._grow
-    monkeypatch.setattr(tree_module, "_grow",
+    grow = growth._grow
+    monkeypatch.setattr(growth, "_grow",
                         lambda *args: calls.append(args[4]) or grow(*args))  # with_vertices
     by_lps = build_tree(solution, spec)
     assert calls[:2] == [True, False]
@@ -484,7 +471,7 @@ def test_saturated_relabelling_by_lps_matches_the_vertex_test() -> None:
     labels = [keys.index(tuple(np.round(law.ravel(), 9))) for law in total]
     by_vertices = _relabel_saturated(labels, unique, [np.asarray(r.vertices) for r in regions],
                                      lo, hi)
-    by_lps = _relabel_saturated_lp(labels, unique, regions, lo, hi)
+    by_lps = relabel_saturated_lp(labels, unique, regions, lo, hi)
     assert sum(a != b for a, b in zip(labels, by_lps, strict=True)) >= 4
     assert by_lps == by_vertices
 
@@ -493,10 +480,10 @@ def test_a_growing_tree_reports_progress(monkeypatch: pytest.MonkeyPatch,
                                          tmp_path: Path) -> None:
     """`generate`'s progress hears from the tree stage (here every node: a clock 2 s a call)."""
     from empc_gen import generate
-    from empc_gen import tree as tree_module
+    from empc_gen.tree import growth
 
     clock = iter(range(0, 10**6, 2))
-    monkeypatch.setattr(tree_module.time, "monotonic", lambda: float(next(clock)))
+    monkeypatch.setattr(growth.time, "monotonic", lambda: float(next(clock)))
     spec = variant()
     lines: list[str] = []
     built = generate(spec, tmp_path / "out", solution=solved(spec), budgets=False,

@@ -29,7 +29,7 @@ from empc_gen.toolchain import (
     soft_float_helpers,
     undefined_symbols,
 )
-from empc_gen.tree import load as load_tree
+from empc_gen.tree.empc_file import load as load_tree
 
 
 def _figures(directory: Path, target: Target, thetas: FloatArray, yaws: FloatArray,

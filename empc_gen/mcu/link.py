@@ -11,7 +11,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from empc_gen import __version__
 from empc_gen.templating import render
 from empc_gen.toolchain import (
     Target,
@@ -21,6 +20,7 @@ from empc_gen.toolchain import (
     read_report,
     run_tool,
 )
+from empc_gen.version import __version__
 
 FLASH_BASE, RAM_BASE = 0x00000000, 0x20000000
 FLASH_KB, RAM_KB = 1024, 64

@@ -24,7 +24,7 @@ from empc_gen.toolchain import (
     stack_usage,
     undefined_symbols,
 )
-from empc_gen.tree import SearchTree
+from empc_gen.tree.model import SearchTree
 
 
 def target_report(directory: str | Path, target: str | Target, tree: SearchTree,

@@ -15,7 +15,7 @@ import numpy as np
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
 from empc_gen.polytope import LP, OPTIMAL
-from empc_gen.tree import SearchTree, Step
+from empc_gen.tree.model import SearchTree, Step
 
 
 def path_lengths(tree: SearchTree, theta: Any) -> list[int]:

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from empc_gen import bezier
 from empc_gen.bezier import FloatArray
 from empc_gen.build import Controller, State
+from empc_gen.capi import STATUS_DOMAIN, STATUS_OK
 from empc_gen.errors import EmpcError
 from empc_gen.estimator import StepLogic, StepState, since_measurement, step_theta, update
 from empc_gen.reference import Trajectory, horizon_points
@@ -30,9 +31,9 @@ from empc_gen.sim.scenario import Scenario
 from empc_gen.sim.sensors import Latency, MeasurementNoise
 from empc_gen.sim.wind import Wind
 from empc_gen.spec import Spec
-from empc_gen.tree import STATUS_DOMAIN, STATUS_OK, SearchTree
+from empc_gen.tree.model import SearchTree
 
-if TYPE_CHECKING:  # implicit.py uses this module's flatness
+if TYPE_CHECKING:
     from empc_gen.sim.implicit import OnlineController
 
 INNER_RATE_HZ = 500.0
@@ -164,15 +165,6 @@ def reference_excess(spec: Spec, scenario: Scenario) -> tuple[float, list[Accele
                                                                 else lo[axis])))
     return float(np.abs(accel).max()) if len(accel) else 0.0, sorted(
         excesses, key=lambda x: x.t_s)
-
-
-def flatness(accel: FloatArray, yaw: float, mass: float, gravity: float) -> tuple[float, ...]:
-    """Eq. 5 with z'' = 0 in numpy: (roll, pitch, thrust) for an acceleration command."""
-    ax, ay = accel
-    thrust = mass * np.sqrt(ax * ax + ay * ay + gravity * gravity)
-    roll = np.arcsin(mass / thrust * (-ax * np.sin(yaw) + ay * np.cos(yaw)))
-    pitch = np.arctan(-(ax * np.cos(yaw) + ay * np.sin(yaw)) / gravity)
-    return float(roll), float(pitch), float(thrust)
 
 
 def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineController,
@@ -326,8 +318,9 @@ def _step_state(state: State) -> StepState:
 def _quantised(controller: Controller, values: FloatArray) -> FloatArray:
     """Return values as a fixed-point controller receives them (lengths: Q of theta)."""
     q = 2.0 ** controller.api_q["theta"]
-    return np.asarray(controller.to_c(values, "theta"), dtype=float).reshape(
+    out: FloatArray = np.asarray(controller.to_c(values, "theta"), dtype=float).reshape(
         np.shape(values)) / q
+    return out
 
 
 def domain_margin(tree: SearchTree, theta: FloatArray) -> float:

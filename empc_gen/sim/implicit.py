@@ -17,11 +17,11 @@ import numpy as np
 
 from empc_gen.bezier import FloatArray
 from empc_gen.build import Command, State
+from empc_gen.capi import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK
 from empc_gen.estimator import StepLogic
-from empc_gen.formulate import MPQP
-from empc_gen.sim.flight import flatness
+from empc_gen.flatness import attitude
+from empc_gen.formulate import MPQP, first_move_rows
 from empc_gen.spec import N_AXES, Spec
-from empc_gen.tree import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK, accel_rows
 from empc_gen.verify import ExactQP
 
 
@@ -31,7 +31,7 @@ class OnlineController:
     def __init__(self, spec: Spec, mpqp: MPQP) -> None:
         self.spec, self.mpqp = spec, mpqp
         self.qp = ExactQP(mpqp)
-        self.W_z, self.W_t = accel_rows(spec, mpqp.n_z, mpqp.n_theta)
+        self.W_z, self.W_t = first_move_rows(spec, mpqp.n_z, mpqp.n_theta)
         self.lo, self.hi = np.array(spec.mpc.accel_min), np.array(spec.mpc.accel_max)
         self.logic = StepLogic(spec, self.first_move)
         self.report: dict[str, Any] = {"name": spec.name, "real": "float64"}
@@ -72,5 +72,5 @@ class OnlineController:
         if status != STATUS_OK:
             return Command(status=status, accel=np.zeros(N_AXES), roll=0.0, pitch=0.0,
                            thrust=vehicle.mass_kg * vehicle.gravity)
-        roll, pitch, thrust = flatness(u, float(yaw), vehicle.mass_kg, vehicle.gravity)
+        roll, pitch, thrust = attitude(u, float(yaw), vehicle.mass_kg, vehicle.gravity)
         return Command(status=status, accel=u, roll=roll, pitch=pitch, thrust=thrust)
