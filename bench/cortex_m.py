@@ -60,7 +60,7 @@ from run_info import run_info  # bench/run_info.py
 from empc_gen import generate
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import EmpcError
-from empc_gen.explicit import Solution, solve
+from empc_gen.explicit import solve
 from empc_gen.formulate import MPQP, formulate
 from empc_gen.mcu import (
     LINK_FLAGS,
@@ -81,6 +81,8 @@ from empc_gen.mcu import (
     thumb_size,
     undefined_symbols,
 )
+from empc_gen.report import to_jsonable
+from empc_gen.solution import Solution
 from empc_gen.spec import load_spec, parse_spec
 from empc_gen.toolchain import SECTION_CFLAGS, STRICT_CFLAGS
 from empc_gen.tree import load as load_tree
@@ -169,8 +171,8 @@ def build_controllers() -> dict[str, tuple[Path, Path]]:
             report = generate(used, directory, force=True).report
         except EmpcError as exc:
             raise SystemExit(f"cortex_m: building {used} failed: {exc}") from None
-        if report["outputs"] != outputs:
-            raise SystemExit(f"cortex_m: {directory} has outputs {report['outputs']!r}")
+        if report.outputs != outputs:
+            raise SystemExit(f"cortex_m: {directory} has outputs {report.outputs!r}")
         built[key] = (used, directory)
     return built
 
@@ -203,21 +205,23 @@ def tracking_builds() -> dict[str, Any]:
                               force=True).report
         except EmpcError as exc:
             raise SystemExit(f"cortex_m: building {label} failed: {exc}") from None
-        target = report["target"]
-        counts = target["instructions"]
-        inputs = counts["inputs"]
-        window = counts.get("reference_window")
+        target = report.target
+        assert target is not None and target.instructions is not None
+        assert target.stack_bytes is not None
+        counts = target.instructions
+        inputs = counts.inputs
+        window = counts.reference_window
         rows.append({
-            "build": label, "real": report["real"], "outputs": report["outputs"],
-            "table_bytes_total": report["table_bytes_total"],
-            "flash_bytes": target["flash_bytes"],
-            "step_instructions_worst": counts["step_worst"],
-            "solve_instructions_worst": counts.get("solve_worst"),
-            "reference_window_instructions_worst": window["worst"] if window else None,
-            "step_stack_bytes": target["stack_bytes"]["functions"]["step"]["bytes"],
+            "build": label, "real": str(report.real), "outputs": str(report.outputs),
+            "table_bytes_total": report.table_bytes_total,
+            "flash_bytes": target.flash_bytes,
+            "step_instructions_worst": counts.step_worst,
+            "solve_instructions_worst": counts.solve_worst,
+            "reference_window_instructions_worst": window.worst if window else None,
+            "step_stack_bytes": target.stack_bytes.functions["step"].bytes,
             # the tracking issue's budget is for the float32 full build's step
-            "target_1500_met": (counts["step_worst"] <= TARGET_STEP_M4
-                                if (report["real"], report["outputs"]) == ("float32", "full")
+            "target_1500_met": (counts.step_worst <= TARGET_STEP_M4
+                                if (report.real, report.outputs) == ("float32", "full")
                                 else None),
         })
     return {"rows": rows, "inputs": f"{SPEC_TRACKING.relative_to(ROOT)} with the [codegen] "
@@ -253,19 +257,19 @@ def emulate(target_name: str, key: str, directory: Path, spec_path: Path,
     work = WORK / "elf" / f"{key}_{target.name}"
     emulator = Emulator(directory, target, workdir=work)
     assert emulator.elf is not None
-    deepest = deepest_thetas(load_tree(directory / f"{report['name']}.empc"),
-                             float32=report["real"] == "float32")
+    deepest = deepest_thetas(load_tree(directory / f"{report.name}.empc"),
+                             float32=report.real == "float32")
     deep_z = np.array([solution.evaluate(th) for th in deepest])
     deep_moves = np.array([online_host.first_move(spec, th, z) for th, z in
                            zip(deepest, deep_z, strict=True)])
     realistic = sets["realistic"]
     out: dict[str, Any] = {
-        "spec": str(spec_path.relative_to(ROOT)), "real": report["real"],
-        "outputs": report["outputs"], "target": target.name,
+        "spec": str(spec_path.relative_to(ROOT)), "real": str(report.real),
+        "outputs": str(report.outputs), "target": target.name,
         "flags": " ".join(target.cflags),
-        "tree": {k: report[k] for k in ("nodes", "planes", "laws", "depth")},
-        "worst_case_multiply_adds": report["worst_case_multiply_adds"],
-        "table_bytes_total": report["table_bytes_total"],
+        "tree": {k: getattr(report, k) for k in ("nodes", "planes", "laws", "depth")},
+        "worst_case_multiply_adds": to_jsonable(report.worst_case_multiply_adds),
+        "table_bytes_total": report.table_bytes_total,
         "elf_sizes": section_sizes([emulator.elf], target)["total"],
         "deepest_points": len(deepest),
     }
@@ -290,10 +294,10 @@ def emulate(target_name: str, key: str, directory: Path, spec_path: Path,
     out["step_instructions_mean"] = out["step"]["realistic"]["mean"]
     out["step_instructions_median"] = out["step"]["realistic"]["median"]
     out["step_instructions_worst_longest_path"] = max(deep_counts)
-    if report["outputs"] == "full":
+    if report.outputs == "full":
         solves = {name: [emulator.solve(th) for th in thetas] for name, thetas in sets.items()
                   if name == "realistic" or (target.name == "cortex-m4f"
-                                             and report["real"] == "float32")}
+                                             and report.real == "float32")}
         deep_solves = [emulator.solve(th) for th in deepest]
         out["solve"] = {name: {**stats([r.instructions for r in runs]),
                                **error_info(runs, laws[name], sets[name], slice(None))}
@@ -306,12 +310,13 @@ def emulate(target_name: str, key: str, directory: Path, spec_path: Path,
                                               out["solve"]["deepest"]["max"])
         out["solve_instructions_mean"] = out["solve"]["realistic"]["mean"]
         out["solve_instructions_median"] = out["solve"]["realistic"]["median"]
-    if report["real"] == "fixed":
-        bound = report["error_bound"]["wide" if target.name == "cortex-m4f" else "narrow"]
+    if report.fixed is not None:
+        bounds = report.fixed.error_bound
+        bound = bounds.wide if target.name == "cortex-m4f" else bounds.narrow
         worst = max(out["step"]["realistic"]["worst_abs_error"] or 0.0,
                     out["step"]["deepest"]["worst_abs_error"] or 0.0)
-        out["step"]["first_move_error_bound_mps2"] = bound["step_first_move_mps2"]
-        out["step"]["within_error_bound"] = bool(worst <= bound["step_first_move_mps2"])
+        out["step"]["first_move_error_bound_mps2"] = bound.step_first_move_mps2
+        out["step"]["within_error_bound"] = bool(worst <= bound.step_first_move_mps2)
     else:
         worst_rel = max(out["step"]["realistic"]["worst_error"] or 0.0,
                         out["step"]["deepest"]["worst_error"] or 0.0)
@@ -730,13 +735,13 @@ def write_results(args: argparse.Namespace, points: int,
     m4_sizes, m0_sizes = flat("float32_full", "cortex-m4f"), flat("fixed_first_move",
                                                                    "cortex-m0plus")
     memory: dict[str, Any] = {
-        "table_bytes_full": reports["float32_full"]["table_bytes_total"],
-        "table_bytes_first_move": reports["float32_first_move"]["table_bytes_total"],
-        "table_bytes_fixed_full": reports["fixed_full"]["table_bytes_total"],
-        "table_bytes_fixed_first_move": reports["fixed_first_move"]["table_bytes_total"],
+        "table_bytes_full": reports["float32_full"].table_bytes_total,
+        "table_bytes_first_move": reports["float32_first_move"].table_bytes_total,
+        "table_bytes_fixed_full": reports["fixed_full"].table_bytes_total,
+        "table_bytes_fixed_first_move": reports["fixed_first_move"].table_bytes_total,
         **naive,
         "naive_vs_table_full": naive["naive_region_bytes"]
-                               / reports["float32_full"]["table_bytes_total"],
+                               / reports["float32_full"].table_bytes_total,
         "text_bytes_m4": objects["float32_full@cortex-m4f"]["empc.o"]["text"],
         **{f"{kind}_bytes_m4_objects": v for kind, v in m4_sizes.items()},
         "text_bytes_m0plus": objects["fixed_first_move@cortex-m0plus"]["empc.o"]["text"],

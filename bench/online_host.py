@@ -46,9 +46,10 @@ from run_info import cpu_model, run_info  # bench/run_info.py
 from empc_gen import generate
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import EmpcError
-from empc_gen.explicit import Solution, solve
+from empc_gen.explicit import solve
 from empc_gen.formulate import MPQP, acceleration_rows, control_points, formulate, theta_from
 from empc_gen.reference import Trajectory, horizon_points
+from empc_gen.solution import Solution
 from empc_gen.spec import Spec, load_spec
 from empc_gen.toolchain import STRICT_CFLAGS as EMPC_CFLAGS
 from empc_gen.verify import realistic_thetas

@@ -153,9 +153,9 @@ def build_and_fly(base: dict[str, Any], settings: dict[str, Any]) -> dict[str, A
     except Exception as exc:  # recorded in the row; the other specs go on
         return {"build_error": f"{type(exc).__name__}: {exc}"}
     info = built.report
-    return {"tree": {"nodes": info["nodes"], "depth": info["depth"],
-                     "table_bytes": info["table_bytes_total"],
-                     "multiply_adds": info["worst_case_multiply_adds"]["step"]},
+    return {"tree": {"nodes": info.nodes, "depth": info.depth,
+                     "table_bytes": info.table_bytes_total,
+                     "multiply_adds": info.worst_case_multiply_adds.step},
             "build_seconds": build_seconds,
             "flight": {"ticks": len(log.rows), "seconds": flight_seconds,
                        **{key: figures[key] for key in FLIGHT_FIGURES}}}

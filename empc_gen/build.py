@@ -1,6 +1,7 @@
 """Compile a generated C directory with cffi and load it as a `Controller` (host SIL).
 
-``load(DIR)`` reads ``DIR/report.json`` for the sizes, takes the cffi declarations from
+``load(DIR)`` reads ``DIR/report.json`` for the sizes (`empc_gen.report.read_report`,
+unless the caller has the report in memory), takes the cffi declarations from
 the public header ``<name>.h`` itself (`empc_gen.toolchain.header_declarations`),
 compiles ``<name>.c`` and ``<name>_data.c`` with the strict flags of every build
 (`empc_gen.toolchain.STRICT_CFLAGS`) into a module in a temporary directory, loads it
@@ -12,7 +13,6 @@ from __future__ import annotations
 
 import importlib.util
 import itertools
-import json
 import os
 import shlex
 import shutil
@@ -30,16 +30,22 @@ from numpy.typing import NDArray
 
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
+from empc_gen.report import ControllerReport, read_report
+from empc_gen.spec import RealType
 from empc_gen.toolchain import HOST_HINT, STRICT_CFLAGS, header_declarations
 
 _module_numbers = itertools.count(1)  # each load is a new extension module
 
 
 def to_fixed(values: Any, q: int) -> NDArray[np.int64]:
-    """Return round(x 2^q) saturated to +-(2^31 - 1), NaN as 0: the fixed-point API's input."""
+    """Return round(x 2^q) saturated to +-(2^31 - 1), NaN as 0: the fixed-point API's input.
+
+    Halves round away from zero, as the header's ``<name>_to_fixed`` does.
+    """
     with np.errstate(invalid="ignore", over="ignore"):
         scaled = np.nan_to_num(np.asarray(values, dtype=float).reshape(-1) * 2.0**q, nan=0.0)
-    out: NDArray[np.int64] = np.clip(np.round(scaled), -(2**31 - 1), 2**31 - 1).astype(np.int64)
+        rounded = np.sign(scaled) * np.floor(np.abs(scaled) + 0.5)
+    out: NDArray[np.int64] = np.clip(rounded, -(2**31 - 1), 2**31 - 1).astype(np.int64)
     return out
 
 
@@ -69,25 +75,24 @@ class Controller:
     """The compiled controller: ``solve(theta)``, ``init()`` and ``step(...)`` on numpy arrays.
 
     Arguments and results are float arrays in SI units for every real type: a fixed-point
-    build's values are converted at the boundary with the formats of ``report["api_q"]``
+    build's values are converted at the boundary with the formats of ``report.api_q``
     (round to nearest, saturated to +-(2^31 - 1); NaN becomes 0). The controller owns one
     ``<name>_state_t``, initialised on construction and by `init`.
     """
 
-    def __init__(self, lib: Any, ffi: Any, report: dict[str, Any], directory: Path) -> None:
+    def __init__(self, lib: Any, ffi: Any, report: ControllerReport, directory: Path) -> None:
         self._lib, self._ffi, self.report, self.directory = lib, ffi, report, directory
-        name = report["name"]
+        name = report.name
         self._solve = getattr(lib, f"{name}_solve")
         self._step = getattr(lib, f"{name}_step")
         self._init = getattr(lib, f"{name}_init")
         self._real = f"{name}_real_t"
-        self.n_theta, self.n_z = int(report["n_theta"]), int(report["n_z"])
-        self.n_ref = int(report["n_ref"])
-        self.has_disturbance = report["disturbance"] is not None
-        self.delay = int(report.get("measurement_delay_ticks", 0))
-        self.real = str(report["real"])
+        self.n_theta, self.n_z, self.n_ref = report.n_theta, report.n_z, report.n_ref
+        self.has_disturbance = report.disturbance is not None
+        self.delay = report.measurement_delay_ticks
+        self.real = RealType(report.real)
         self.dtype = {"float32": np.float32, "float64": np.float64}.get(self.real, np.int32)
-        self.api_q: dict[str, int] = dict(report.get("api_q", {}))
+        self.api_q = report.api_q
         self._state = ffi.new(f"{name}_state_t *")
         self.init()
 
@@ -110,14 +115,14 @@ class Controller:
 
     def to_c(self, values: Any, quantity: str) -> NDArray[Any]:
         """Return values as the C type holds them (fixed point: round(x 2^q), saturated)."""
-        if self.real != "fixed":
+        if self.api_q is None:
             return np.asarray(values, dtype=float).reshape(-1).astype(self.dtype)
-        return to_fixed(values, self.api_q[quantity])
+        return to_fixed(values, self.api_q.q(quantity))
 
     def from_c(self, values: Any, quantity: str) -> FloatArray:
         """Return C values in SI units as float64."""
         arr = np.array(list(values), dtype=float)
-        return arr * 2.0 ** -self.api_q[quantity] if self.real == "fixed" else arr
+        return arr * 2.0 ** -self.api_q.q(quantity) if self.api_q is not None else arr
 
     def _array(self, values: Any, size: int, what: str, quantity: str) -> Any:
         arr = self.to_c(values, quantity)
@@ -141,7 +146,7 @@ class Controller:
         """
         if self.real == "fixed":
             raise BuildError("reference_window is generated for floating-point builds only")
-        name = self.report["name"]
+        name = self.report.name
         c_segments = self._ffi.new(f"{name}_segment_t[{max(len(segments), 1)}]")
         for c_seg, (points, duration) in zip(c_segments, segments, strict=False):
             points = np.asarray(points, dtype=float)
@@ -157,7 +162,7 @@ class Controller:
 
     def step(self, position: Any, velocity: Any, yaw: float, reference: Any) -> Command:
         """Return the `Command` from ``<name>_step`` (which updates the state)."""
-        command = self._ffi.new(f"{self.report['name']}_command_t *")
+        command = self._ffi.new(f"{self.report.name}_command_t *")
         yaw_c = self.to_c([yaw], "yaw")[0]
         status = self._step(self._state, self._array(position, 2, "position", "position"),
                             self._array(velocity, 2, "velocity", "velocity"),
@@ -172,7 +177,7 @@ class Controller:
 
 
 def load(directory: str | Path, *, extra_cflags: list[str] | None = None,
-         report: dict[str, Any] | None = None) -> Controller:
+         report: ControllerReport | None = None) -> Controller:
     """Compile and load the controller in a build directory.
 
     Parameters
@@ -181,21 +186,19 @@ def load(directory: str | Path, *, extra_cflags: list[str] | None = None,
         A directory written by ``empc-gen build``.
     extra_cflags : list of str, optional
         Added to the strict default flags.
-    report : dict, optional
+    report : ControllerReport, optional
         The build's report, as `empc_gen.generate` returned it (``BuildReport.report``);
-        read from the directory's ``report.json`` when not given.
+        read from the directory's ``report.json`` (`empc_gen.report.read_report`) when
+        not given.
 
     Returns
     -------
     Controller
     """
     directory = Path(directory).resolve()  # the compile runs elsewhere: -I must be absolute
-    try:
-        if report is None:
-            report = json.loads((directory / "report.json").read_text())
-        name = str(report["name"])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise BuildError(f"{directory}: not a build directory ({exc})") from None
+    if report is None:
+        report = read_report(directory)
+    name = report.name
     sources = [directory / f"{name}.c", directory / f"{name}_data.c", directory / f"{name}.h"]
     for source in sources:
         if not source.is_file():

@@ -29,3 +29,6 @@ LIBM: dict[str, dict[str, str]] = {
     "float32": {"sqrt": "sqrtf", "sin": "sinf", "cos": "cosf", "asin": "asinf", "atan": "atanf"},
     "float64": {"sqrt": "sqrt", "sin": "sin", "cos": "cos", "asin": "asin", "atan": "atan"},
 }
+
+# The fixed-point attitude's CORDIC iterations: the length of its arctangent table.
+CORDIC_ITERATIONS = 24

@@ -14,13 +14,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from empc_gen.emit import (
-    install_directory,
-    require_fresh_directory,
-    staging_directory,
-)
 from empc_gen.errors import EmpcError, SolverInternalError
 from empc_gen.formulate import MPQP, formulate
+from empc_gen.outdir import install_directory, require_fresh_directory, staging_directory
 from empc_gen.solution import Solution
 from empc_gen.spec import Spec, load_spec
 from empc_gen.templating import render
@@ -100,29 +96,29 @@ def _cmd_build(args: argparse.Namespace) -> int:
     print(built_report.solution.summary())
     spec, info, built = built_report.spec, built_report.report, built_report.target
     target, files = built_report.directory, built_report.files
-    if "error_bound" in info:
-        bound = info["error_bound"]
-        print(f"fixed point: first-move error bound {bound['wide']['step_first_move_mps2']:.3g}"
+    if info.fixed is not None:
+        bound = info.fixed.error_bound
+        print(f"fixed point: first-move error bound {bound.wide.step_first_move_mps2:.3g}"
               f" m/s^2 with 64-bit sums (host, Cortex-M4), "
-              f"{bound['narrow']['step_first_move_mps2']:.3g} with 32-bit ones (Cortex-M0+); "
-              f"attitude {bound['attitude_rad']:.2g} rad")
-    print(f"tree: {info['nodes']} nodes, {info['planes']} planes, {info['laws']} laws, "
-          f"depth {info['depth']}; tables {info['table_bytes_total']} bytes ({spec.codegen.real}, "
-          f"outputs {spec.codegen.outputs}); worst case {info['worst_case_multiply_adds']['step']}"
+              f"{bound.narrow.step_first_move_mps2:.3g} with 32-bit ones (Cortex-M0+); "
+              f"attitude {bound.attitude_rad:.2g} rad")
+    print(f"tree: {info.nodes} nodes, {info.planes} planes, {info.laws} laws, "
+          f"depth {info.depth}; tables {info.table_bytes_total} bytes ({spec.codegen.real}, "
+          f"outputs {spec.codegen.outputs}); worst case {info.worst_case_multiply_adds.step}"
           f" multiply-adds per step")
-    if built.get("sizes") is not None:
-        counted = built.get("instructions") or {}
-        worst = (f", worst case {counted['step_worst']} instructions per step"
+    if built.sizes is not None:
+        counted = built.instructions
+        worst = (f", worst case {counted.step_worst} instructions per step"
                  if counted else "")
-        stack = (built.get("stack_bytes") or {}).get("functions", {}).get("step")
-        stack_text = (f", stack {stack['bytes']} bytes per step"
-                      + (" plus the library's" if stack["plus_library"] else "")
+        stack = built.stack_bytes.functions.get("step") if built.stack_bytes else None
+        stack_text = (f", stack {stack.bytes} bytes per step"
+                      + (" plus the library's" if stack.plus_library else "")
                       if stack else "")
-        print(f"{args.target}: {built['flash_bytes']} bytes of flash, {built['ram_bytes']} of "
+        print(f"{args.target}: {built.flash_bytes} bytes of flash, {built.ram_bytes} of "
               f"RAM{worst}{stack_text}; needs "
-              f"{', '.join(built['undefined_symbols']) or 'nothing else'}")
+              f"{', '.join(built.undefined_symbols or ()) or 'nothing else'}")
     else:
-        print(f"{args.target}: sizes not measured: {built['missing']}")
+        print(f"{args.target}: sizes not measured: {built.missing}")
     print(f"wrote {target}/: {', '.join(sorted(files))}")
     return 0
 

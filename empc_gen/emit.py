@@ -1,12 +1,17 @@
 """Render the generated C controller and its report from a `SearchTree` (templates/*.j2).
 
-Writes ``<name>.h`` (the API: sizes, status codes, the numeric-type layer, units and
-formats, the measured cost), ``<name>_internal.h`` (the table struct and tree encoding),
-``<name>.c`` (the evaluator and eq. 5), ``<name>_data.c`` (one read-only table object),
-``<name>.empc`` (the tree, versioned and CRC-checked) and ``report.json``. Numbers are
-written exactly and reproducibly: float32 tables as ``%.9g`` of the float32 value with an
-``f`` suffix, float64 as Python's shortest round-trip ``repr``. Everything but the
-header's cost lines and the report's "target" section is a function of the spec alone.
+`render` writes the controller: ``<name>.h`` (the API: sizes, status codes, the numeric
+type layer, units, frames and formats, the spec's compile-time constants),
+``<name>_internal.h`` (the table struct and tree encoding), ``<name>.c`` (the evaluator
+and eq. 5), ``<name>_data.c`` (one read-only table object) and ``<name>.empc`` (the
+tree, versioned and CRC-checked), together with its `ControllerReport`. Those files are
+a function of the spec alone. `report_files` writes what depends on a measurement of
+them as well: ``<name>_cost.h`` (numeric macros of the cost: tables, and once measured
+on a target, flash, RAM, stack and instructions) and ``report.json``.
+
+Numbers are written exactly and reproducibly: float32 tables as ``%.9g`` of the float32
+value with an ``f`` suffix, float64 (and the header's SI constants) as Python's
+shortest round-trip ``repr``.
 """
 
 from __future__ import annotations
@@ -15,24 +20,23 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
-import shutil
-import tempfile
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from empc_gen import bezier, estimator, fixed
-from empc_gen.capi import C_TYPES, LIBM, STATUS_CODES, STORE_BYTES
+from empc_gen.capi import C_TYPES, LIBM, STATUS_CODES
 from empc_gen.errors import BuildError
-from empc_gen.layout import Layout, layout
-from empc_gen.spec import Spec
-from empc_gen.templating import render
+from empc_gen.layout import Layout, layout, table_bytes
+from empc_gen.report import ControllerReport, MultiplyAdds, ObserverReport
+from empc_gen.spec import N_AXES, Spec
+from empc_gen.templating import render as render_template
 from empc_gen.tree.empc_file import dumps
 from empc_gen.tree.model import SearchTree
-from empc_gen.version import __version__
+from empc_gen.version import VERSION, __version__
 
 
 def c_real(value: float, real: str) -> str:
@@ -54,58 +58,52 @@ def _reals(values: Iterable[float], real: str) -> list[str]:
     return [c_real(float(v), real) for v in np.asarray(list(values), dtype=float).ravel()]
 
 
-def report(tree: SearchTree, spec: Spec, lay: Layout) -> dict[str, Any]:
-    """Sizes and worst-case work of the generated controller (fixed point: see `fixed`)."""
+def controller_report(tree: SearchTree, spec: Spec, lay: Layout,
+                      plan: fixed.FixedPlan | None = None) -> ControllerReport:
+    """Return the report of the controller a tree and spec give (no target measured yet).
+
+    Sizes, the table bytes (`empc_gen.layout.table_bytes`), the worst-case multiply-adds
+    and what the C needs; a fixed-point build's formats and error bound from its plan.
+    """
     real = spec.codegen.real
-    store = STORE_BYTES[real]
-    n_blocks = len(tree.blocks)
-    n_maps = len(lay.maps)
-    n_z = tree.n_z
-    table_bytes = {
-        "theta_box": 0 if tree.uniform_box() is not None else 2 * tree.n_theta * store,
-        "domain_rows": len(tree.d) * (tree.n_theta + 1) * store,
-        "nodes": lay.n_inner * (lay.plane_bytes + 2 * lay.ref_bytes),
-        "planes": len(lay.planes) * (lay.n_rho + 1) * store,
-        "laws": len(lay.laws) * lay.n_block_out * (lay.n_rho + 1) * store,
-        "block_maps": (n_blocks * (lay.ref_bytes + 1 + lay.n_block_theta + lay.n_block_out)
-                       + n_maps * (lay.n_rho + lay.n_block_out) * lay.n_block_theta * store),
-        "accel_bounds": 4 * store,
-    }
-    if real == "fixed":  # anchors, output formats, CORDIC arctangents
-        table_bytes["fixed_point"] = (tree.n_theta + lay.n_block_out
-                                      + 4 * fixed.CORDIC_ITERATIONS)
     per_block = (lay.n_rho * lay.n_block_theta + lay.depth * lay.n_rho
                  + lay.n_block_out * (lay.n_rho + lay.n_block_theta))
-    solve_macs = len(tree.d) * tree.n_theta + n_blocks * per_block
-    step_macs = solve_macs  # the first move is part of the law (its own rows)
-    return {
-        "name": spec.name, "generator": f"empc-gen {__version__}", "real": real,
-        "outputs": tree.outputs, "n_theta": tree.n_theta, "n_z": n_z,
-        "regions": tree.n_regions,
-        "laws": len(lay.laws), "nodes": sum(len(t.node_plane) for t in tree.tables),
-        "inner_nodes": lay.n_inner,
-        "planes": len(lay.planes),
-        "depth": lay.depth, "blocks": n_blocks, "tables": len(tree.tables),
-        "table_bytes": table_bytes, "table_bytes_total": sum(table_bytes.values()),
-        "worst_case_multiply_adds": {"solve": solve_macs, "step": step_macs},
-        "step_libm_calls": ([] if real == "fixed"   # gcc may fuse sin and cos to sincos
-                            else ["sin", "cos", "sqrt", "asin", "atan"]),
-        "status_codes": {k: v for k, v in STATUS_CODES.items()
-                         if real != "fixed" or k != "ERR_ARGUMENT"},
-        "n_ref": 2 * (spec.mpc.reference_degree + 1), "horizon_s": spec.mpc.horizon_s,
-        "velocity_gain_s": spec.mpc.horizon_s / spec.mpc.degree,  # T / n: lam1 = x + (T/n) v
-        "measurement_delay_ticks": spec.codegen.measurement_delay_ticks,
-        "rate_hz": spec.codegen.rate_hz,
-        "disturbance": None if (observer := estimator.gains(spec)) is None else {
-            "bound_mps2": list(observer.bound), "step_s": observer.dt,
-            "pole": observer.pole, "velocity_gain": observer.velocity_gain,
-            "disturbance_gain": observer.disturbance_gain},
-    }
+    solve_macs = len(tree.d) * tree.n_theta + len(tree.blocks) * per_block
+    observer = estimator.gains(spec)
+    return ControllerReport(
+        name=spec.name, generator=f"empc-gen {__version__}", real=real,
+        outputs=tree.outputs, n_theta=tree.n_theta, n_z=tree.n_z, regions=tree.n_regions,
+        laws=len(lay.laws), nodes=sum(len(t.node_plane) for t in tree.tables),
+        inner_nodes=lay.n_inner, planes=len(lay.planes), depth=lay.depth,
+        blocks=len(tree.blocks), tables=len(tree.tables),
+        table_bytes=table_bytes(tree, lay, real),
+        # the first move is part of the law (its own rows)
+        worst_case_multiply_adds=MultiplyAdds(solve=solve_macs, step=solve_macs),
+        step_libm_calls=(() if real == "fixed"   # gcc may fuse sin and cos to sincos
+                         else ("sin", "cos", "sqrt", "asin", "atan")),
+        status_codes={k: v for k, v in STATUS_CODES.items()
+                      if real != "fixed" or k != "ERR_ARGUMENT"},
+        n_ref=N_AXES * (spec.mpc.reference_degree + 1), horizon_s=spec.mpc.horizon_s,
+        velocity_gain_s=spec.mpc.horizon_s / spec.mpc.degree,  # T / n: lam1 = x + (T/n) v
+        measurement_delay_ticks=spec.codegen.measurement_delay_ticks,
+        rate_hz=spec.codegen.rate_hz,
+        disturbance=None if observer is None else ObserverReport(
+            bound_mps2=tuple(observer.bound), step_s=observer.dt, pole=observer.pole,
+            velocity_gain=observer.velocity_gain,
+            disturbance_gain=observer.disturbance_gain),
+        fixed=plan.report if plan is not None else None)
 
 
-def render_files(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None = None,
-                 measured: dict[str, Any] | None = None) -> dict[str, bytes]:
-    """Return every file of a build directory, by name.
+@dataclass(frozen=True)
+class Rendered:
+    """A rendered controller: its files by name (the C and the .empc) and its report."""
+
+    files: dict[str, bytes]
+    report: ControllerReport
+
+
+def render(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None = None) -> Rendered:
+    """Render the controller of a tree: the C files, the ``.empc`` and the report.
 
     Parameters
     ----------
@@ -115,23 +113,17 @@ def render_files(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None =
     plan : FixedPlan, optional
         The fixed-point plan of a ``real = "fixed"`` build (`empc_gen.fixed.plan`); made
         here from the tree when not given.
-    measured : dict, optional
-        What `empc_gen.mcu.target_report` measured on these files (stack, instructions):
-        the header states it and ``report.json`` holds it under "target". Only the
-        header's comments and the report depend on it.
     """
     real = spec.codegen.real
     lay = layout(tree)
-    info = report(tree, spec, lay) | ({"target": measured} if measured is not None else {})
+    if real == "fixed" and plan is None:
+        plan = fixed.plan(tree, spec)
+    report = controller_report(tree, spec, lay, plan if real == "fixed" else None)
     box = tree.uniform_box()
+    if plan is not None and real == "fixed":
+        context = _shared_context(tree, spec, lay, report) | _fixed_context(plan, box)
+        return Rendered(_files(tree, spec, "controller_fixed.c.j2", context), report)
     observer = estimator.gains(spec)
-    cost = {"cost": _cost_context(measured)}
-    if real == "fixed":
-        plan = plan if plan is not None else fixed.plan(tree, spec)
-        info |= plan.report
-        return _files(tree, spec, info, "controller_fixed.c.j2",
-                      _shared_context(tree, spec, lay, info) | _fixed_context(plan, box)
-                      | cost)
 
     def reals(values: Any) -> list[str]:
         return _reals(np.asarray(values, dtype=float).ravel(), real)
@@ -139,7 +131,7 @@ def render_files(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None =
     def matrix(values: Any) -> list[list[str]]:
         return [reals(row) for row in np.asarray(values, dtype=float)]
 
-    context = _shared_context(tree, spec, lay, info) | {
+    context = _shared_context(tree, spec, lay, report) | {
         "fixed": False, "c_type": C_TYPES[real], "libm": LIBM[real],
         "theta_box": c_real(box, real) if box is not None else None,
         "mass": c_real(spec.vehicle.mass_kg, real), "gravity": c_real(spec.vehicle.gravity, real),
@@ -156,43 +148,85 @@ def render_files(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None =
         "map_reduce": [matrix(R) for R, _ in lay.maps],
         "map_lift": [matrix(lift) for _, lift in lay.maps],
         "accel_lo": reals(spec.mpc.accel_min), "accel_hi": reals(spec.mpc.accel_max),
-        **_window_context(spec, real), **cost,
+        **_window_context(spec, real),
     }
-    return _files(tree, spec, info, "controller.c.j2", context)
+    return Rendered(_files(tree, spec, "controller.c.j2", context), report)
 
 
-def _cost_context(measured: dict[str, Any] | None) -> list[str]:
-    """Return the header's cost lines from a target report: what was measured, or why not."""
+def report_files(report: ControllerReport) -> dict[str, bytes]:
+    """Return ``<name>_cost.h`` and ``report.json`` of a controller's report.
+
+    The cost header's measured macros (flash, RAM, stack, instructions) are defined once
+    the report holds a target's measurement (``report.target``); the header says why
+    where they are not.
+    """
+    name = report.name
+    cost = render_template("cost.h.j2", name=name, NAME=name.upper(), version=__version__,
+                           report=report, **_cost_context(report))
+    return {f"{name}_cost.h": cost.encode(), "report.json": report.dumps()}
+
+
+def render_files(tree: SearchTree, spec: Spec, *,
+                 plan: fixed.FixedPlan | None = None) -> dict[str, bytes]:
+    """Return every file of a build directory, by name, without a target measurement.
+
+    `render`'s files and `report_files` of its report: what ``empc-gen build`` writes,
+    less the measured cost (`empc_gen.pipeline.generate` measures it).
+    """
+    rendered = render(tree, spec, plan=plan)
+    return rendered.files | report_files(rendered.report)
+
+
+def _cost_context(report: ControllerReport) -> dict[str, Any]:
+    """Return the cost header's measured macros, or the lines saying why there are none."""
+    measured = report.target
     if measured is None:
-        return ["Not measured: rendered without a target report (empc_gen.generate and",
-                "empc-gen build measure it)."]
-    if measured.get("sizes") is None:
-        return [f"Not measured: {measured['missing']}."]
-    lines = [f"Measured for {measured['name']} when this build was made ({measured['cc']}, "
-             f"the flags in", 'report.json "target" "cflags"):']
+        return {"measured": None, "missing": ["rendered without a target measurement "
+                                              "(empc_gen.generate and empc-gen build "
+                                              "measure it)"]}
+    if measured.sizes is None:
+        return {"measured": None, "missing": [f"{measured.missing}"]}
+    missing = []
+    stack: list[tuple[str, int]] = []
     order = ("step", "solve", "reference_window", "init")
-    if measured.get("stack_bytes") is None:
-        lines.append(f"  stack: not measured, {measured['stack_missing']}")
+    if measured.stack_bytes is None:
+        missing.append(f"stack: {measured.stack_missing}")
     else:
-        frames = measured["stack_bytes"]["functions"]
-        lines += ["  stack, bytes: " + ", ".join(f"{f} {frames[f]['bytes']}" for f in order
-                                                if f in frames),
-                  "    (gcc -fstack-usage: the deepest call chain of this code; library calls "
-                  "add theirs)"]
-    counted = measured.get("instructions")
+        frames = measured.stack_bytes.functions
+        stack = [(f, frames[f].bytes) for f in order if f in frames]
+    instructions: list[tuple[str, int]] = []
+    counted = measured.instructions
     if counted is None:
-        lines.append(f"  instructions: {measured['instructions_missing']}")
-        return lines
-    worst = {"step": counted.get("step_worst"), "solve": counted.get("solve_worst"),
-             "reference_window": (counted.get("reference_window") or {}).get("worst")}
-    walks = " and ".join(f for f in ("step", "solve") if worst[f] is not None)
-    lines += ["  instructions, worst case: " + ", ".join(
-                  f"{f} {worst[f]}" for f in order if worst.get(f) is not None),
-              f"    (emulated, library code included; {walks} over the tree's longest walks"
-              + ("," if worst["reference_window"] is not None else ")")]
-    if worst["reference_window"] is not None:
-        lines.append("    reference_window on a 3-segment reference)")
-    return lines
+        missing.append(f"instructions: {measured.instructions_missing}")
+    else:
+        window = counted.reference_window.worst if counted.reference_window else None
+        instructions = [(f, n) for f, n in (("step", counted.step_worst),
+                                             ("solve", counted.solve_worst),
+                                             ("reference_window", window)) if n is not None]
+    return {"measured": measured, "stack": stack, "instructions": instructions,
+            "missing": missing}
+
+
+def _constants(spec: Spec) -> dict[str, Any]:
+    """Return the header's compile-time constants: version integers and the spec's SI values."""
+    mpc, box = spec.mpc, spec.domain
+    return {
+        "version_parts": VERSION,
+        "rate_c": _si(spec.codegen.rate_hz),
+        "accel_min_c": [_si(v) for v in mpc.accel_min],
+        "accel_max_c": [_si(v) for v in mpc.accel_max],
+        "d_bound_c": ([_si(v) for v in spec.disturbance.bound_mps2]
+                      if spec.disturbance is not None else []),
+        "theta_box_c": _si(box.theta_box),
+        "relative_box_c": _si(box.relative_box) if box.relative_box is not None else None,
+        "axes": "XYZ"[:N_AXES],
+    }
+
+
+def _si(value: float) -> str:
+    """Write an SI constant as an exact C double literal, parenthesised when negative."""
+    text = c_real(float(value), "float64")
+    return f"({text})" if text.startswith("-") else text
 
 
 def _window_context(spec: Spec, real: str) -> dict[str, Any]:
@@ -221,7 +255,7 @@ def spec_hash(spec: Spec) -> str:
 
 
 def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
-                    info: dict[str, Any]) -> dict[str, Any]:
+                    report: ControllerReport) -> dict[str, Any]:
     """Return what the templates receive for every real type: names, sizes, tree indices."""
     name = spec.name
     observer = estimator.gains(spec)
@@ -235,13 +269,13 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "name": name, "NAME": name.upper(), "version": __version__,
         "source": Path(spec.source).name, "outputs": tree.outputs,
         "ref_t": lay.ref_type, "plane_t": lay.plane_type, "n_maps": len(lay.maps),
-        "n_theta": tree.n_theta, "n_z": info["n_z"],
+        "n_theta": tree.n_theta, "n_z": report.n_z,
         "n_ref": 2 * (spec.mpc.reference_degree + 1), "n_out": tree.n_out,
         "n_blocks": len(tree.blocks), "n_rho": lay.n_rho, "n_block_theta": lay.n_block_theta,
         "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d),
         "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),
         "n_regions": tree.n_regions, "depth": lay.depth, "n_move_rows": tree.move_rows(),
-        "table_bytes": info["table_bytes_total"],
+        "table_bytes": report.table_bytes_total,
         "node_plane": [str(v) for v in lay.node_plane],
         "node_left": [str(v) for v in lay.node_left],
         "node_right": [str(v) for v in lay.node_right],
@@ -251,7 +285,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "block_map": [str(v) for v in lay.block_map],
         "move": tree.move.start, "ref_degree": spec.mpc.reference_degree,
         "status": STATUS_CODES, "spec_hash": spec_hash(spec),
-        "horizon_s": f"{spec.mpc.horizon_s:g}",
+        "horizon_s": f"{spec.mpc.horizon_s:g}", **_constants(spec),
     }
 
 
@@ -286,83 +320,14 @@ def _fixed_context(plan: fixed.FixedPlan, box: float | None) -> dict[str, Any]:
     }
 
 
-def _files(tree: SearchTree, spec: Spec, info: dict[str, Any], controller: str,
+def _files(tree: SearchTree, spec: Spec, controller: str,
            context: dict[str, Any]) -> dict[str, bytes]:
-    """Render the header, the evaluator template ``controller``, the data and the report."""
+    """Render the header, the evaluator template ``controller``, the data and the .empc."""
     name = spec.name
     return {
-        f"{name}.h": render("header.h.j2", **context).encode(),
-        f"{name}_internal.h": render("internal.h.j2", **context).encode(),
-        f"{name}.c": render(controller, **context).encode(),
-        f"{name}_data.c": render("data.c.j2", **context).encode(),
+        f"{name}.h": render_template("header.h.j2", **context).encode(),
+        f"{name}_internal.h": render_template("internal.h.j2", **context).encode(),
+        f"{name}.c": render_template(controller, **context).encode(),
+        f"{name}_data.c": render_template("data.c.j2", **context).encode(),
         f"{name}.empc": dumps(tree),
-        "report.json": (json.dumps(info, indent=2, sort_keys=True) + "\n").encode(),
     }
-
-
-def require_fresh_directory(directory: str | Path, *, force: bool = False) -> Path:
-    """Refuse an output path that exists and is not an empty directory (never clobber).
-
-    With ``force`` an existing directory is accepted: `install_directory` replaces it.
-    """
-    target = Path(directory)
-    if target.exists() and not target.is_dir():
-        raise BuildError(f"{target}: exists and is not a directory")
-    if target.exists() and any(target.iterdir()) and not force:
-        raise BuildError(f"{target}: exists and is not an empty directory; choose a new one "
-                         f"or pass --force to replace it")
-    parent = target.resolve().parent
-    if not parent.is_dir():
-        raise BuildError(f"{target}: parent directory {parent} does not exist")
-    return target
-
-
-def staging_directory(target: Path) -> Path:
-    """Return a new temporary sibling of ``target`` to build the output in."""
-    parent = target.resolve().parent
-    try:
-        return Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=parent))
-    except OSError as exc:
-        raise BuildError(f"{target}: cannot write in {parent} ({exc.strerror})") from None
-
-
-def install_directory(staging: Path, target: Path) -> Path:
-    """Move a finished staging directory to ``target``, replacing what was there.
-
-    Each step is a rename on one filesystem: the old directory is moved aside first and
-    removed only once the new one is in place, so ``target`` never holds a mix.
-    """
-    aside = None
-    try:
-        if target.exists():
-            aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.",
-                                          dir=target.resolve().parent))
-            os.replace(target, aside / target.name)
-        os.replace(staging, target)
-    except OSError as exc:
-        if aside is not None and not target.exists():
-            os.replace(aside / target.name, target)
-        shutil.rmtree(staging, ignore_errors=True)
-        raise BuildError(f"{target}: cannot write ({exc.strerror})") from None
-    finally:
-        if aside is not None:
-            shutil.rmtree(aside, ignore_errors=True)
-    return target
-
-
-def write_directory(files: dict[str, bytes], directory: str | Path, *,
-                    force: bool = False) -> Path:
-    """Write files into a directory atomically: all of them, or nothing.
-
-    The files are written into a temporary sibling directory, which is renamed into
-    place; an existing non-empty directory is refused unless ``force``.
-    """
-    target = require_fresh_directory(directory, force=force)
-    staging = staging_directory(target)
-    try:
-        for name, data in files.items():
-            (staging / name).write_bytes(data)
-    except OSError as exc:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise BuildError(f"{target}: cannot write ({exc.strerror})") from None
-    return install_directory(staging, target)

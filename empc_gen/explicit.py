@@ -126,6 +126,12 @@ def _constant_rows(W: FloatArray, basis: IntArray) -> tuple[NDArray[np.bool_], F
     relative, not on the slack of a KKT solve, whose round-off grows with the basis's
     conditioning and the domain's size (ten check points in a 2 km box left a
     dependent lower bound at 1.1e-9 from zero and failed a test at 1e-9 absolute).
+    Whether a row lies in the basis's span is decided with every column of W scaled to
+    unit largest entry (the same span relation, ``w_i D = c' W_b D``): the theta
+    columns carry the domain's scale and the z columns do not, and in a 100 km box the
+    unscaled basis had condition 1.5e7, whose QR left an exactly dependent row 1.1e-9
+    from its span (1e-15 scaled, condition 124), so the test depended on the BLAS
+    kernel's rounding. The coordinates ``c`` come from the unscaled QR.
 
     Returns
     -------
@@ -138,10 +144,13 @@ def _constant_rows(W: FloatArray, basis: IntArray) -> tuple[NDArray[np.bool_], F
     """
     sets = np.atleast_2d(basis)
     W_b = W[sets]                                          # (problems, r, columns)
+    columns = np.abs(W[:, :-1]).max(axis=0)
+    scaled = W[:, :-1] / np.where(columns > 0.0, columns, 1.0)
+    Q_s, _ = np.linalg.qr(scaled[sets].transpose(0, 2, 1))
+    residual = np.linalg.norm(scaled - (scaled @ Q_s) @ Q_s.transpose(0, 2, 1), axis=2)
+    constant = residual <= 1e-9 * np.linalg.norm(scaled, axis=1)
     Q, R = np.linalg.qr(W_b[:, :, :-1].transpose(0, 2, 1))
     coords = W[:, :-1] @ Q                                 # (problems, rows, r)
-    residual = np.linalg.norm(W[:, :-1] - coords @ Q.transpose(0, 2, 1), axis=2)
-    constant = residual <= 1e-9 * np.linalg.norm(W[:, :-1], axis=1)
     C = np.linalg.solve(R, coords.transpose(0, 2, 1)).transpose(0, 2, 1)
     value = (C @ W_b[:, :, -1:])[:, :, 0] - W[:, -1]       # b_i - c' b_b
     size = np.abs(W[:, -1]) + (np.abs(C) @ np.abs(W_b[:, :, -1:]))[:, :, 0]

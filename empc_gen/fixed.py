@@ -58,19 +58,37 @@ sqrt(b^2 + g^2)) and |(a, g)|; its error is derived in `_attitude_bound`.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from empc_gen import estimator
 from empc_gen.bezier import FloatArray
+from empc_gen.capi import CORDIC_ITERATIONS
 from empc_gen.errors import BuildError
 from empc_gen.layout import layout
 from empc_gen.polytope import INFEASIBLE, LP, OPTIMAL
+from empc_gen.report import (
+    Accumulators,
+    ApiFormats,
+    BoundTerms,
+    ErrorBound,
+    EstimatorBound,
+    FixedReport,
+    Formats,
+    IntervalAnalysis,
+    LawShifts,
+    ProductShift,
+    Shifts,
+    SumShifts,
+    VariantBound,
+    WideSums,
+)
 from empc_gen.spec import N_AXES, Spec
 from empc_gen.tree.model import Cell, SearchTree, Table
 
@@ -79,7 +97,6 @@ API_Q = 16            # yaw, roll, pitch (rad), acceleration (m/s^2) and thrust 
 COEF_Q_MAX = 31       # |c| < 1 fits Q31 in an int32
 VALUE_Q_MAX = 24      # inputs keep at least 7 integer bits
 ANGLE_Q = 29          # CORDIC angles: |phi| <= pi/2 + sum atan 2^-i < 3.4 < 2^2
-CORDIC_ITERATIONS = 24
 
 
 def coef_q(maxabs: float) -> int:
@@ -299,48 +316,6 @@ def wrong_leaf_error(table: Table, cells: tuple[Cell, ...], eps: list[FloatArray
 
 
 @dataclass(frozen=True)
-class Formats:
-    """Fractional bits q of every value and table of a fixed-point build (x = int / 2^q).
-
-    ``theta`` is the API's theta, position, velocity and reference; ``z`` the API's
-    Lambda2; ``api`` (16) the yaw, roll, pitch, acceleration and thrust. ``rho``,
-    ``plane_sum``, ``domain_sum`` and ``out`` (one per block output row) are the sums the
-    evaluator forms; the others are the coefficient tables and constants named so in
-    ``<name>_data.c``; ``estimator_*`` exist with ``[disturbance]``.
-    """
-
-    theta: int
-    z: int
-    rho: int
-    plane_sum: int
-    domain_sum: int
-    out: tuple[int, ...]
-    map_reduce: int
-    map_lift: int
-    plane_a: int
-    plane_b: int
-    law_K: int  # noqa: N815 (the law's K, as in report.json)
-    law_k: int
-    domain_D: int  # noqa: N815 (the domain's D)
-    domain_d: int
-    velocity_gain: int
-    api: int
-    cordic_vector: int
-    cordic_angle: int
-    cordic_iterations: int
-    cordic_inverse_gain: int
-    cordic_mass: int
-    estimator_step: int | None = None
-    estimator_l1: int | None = None
-    estimator_l2: int | None = None
-
-    def as_dict(self) -> dict[str, Any]:
-        """Return the formats as ``report.json`` "q_formats" states them."""
-        return {k: list(v) if isinstance(v, tuple) else v
-                for k, v in asdict(self).items() if v is not None}
-
-
-@dataclass(frozen=True)
 class EstimatorTables:
     """The fixed-point estimator's constants, exact (see `estimator_constants`).
 
@@ -397,17 +372,17 @@ class FixedPlan:
         Fractional bits of every value and table.
     tables : FixedTables
         The quantised tables and constants.
-    shifts : dict
+    shifts : Shifts
         Per evaluation site (``rho``, ``plane``, ``law``, ``domain``, ``velocity_gain``)
         the right shifts of its products and constants, as the evaluator applies them.
-    report : dict
+    report : FixedReport
         What ``report.json`` states: formats, the interval analysis and the error bound.
     """
 
     q: Formats
     tables: FixedTables
-    shifts: dict[str, dict[str, Any]]
-    report: dict[str, Any]
+    shifts: Shifts
+    report: FixedReport
 
 
 def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
@@ -525,27 +500,26 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
     # Sites: (coefficient q, value q, result q, constant q); products are shifted by
     # up = c + v - r (narrow: each product; wide: the sum), constants by c + v - k (wide,
     # left) or k - r (narrow, right).
-    shifts: dict[str, dict[str, Any]] = {
-        "rho": {"product": q_R + q_theta - q_rho},
-        "plane": {"product": q_a + q_rho - q_s, "constant_up": q_a + q_rho - q_b,
-                  "constant_down": q_b - q_s},
-        "law": {"product": [q_K + q_rho - q for q in q_out],
-                "lift": [q_L + q_theta - q for q in q_out],
-                "constant_up": q_K + q_rho - q_k, "constant_down": [q_k - q for q in q_out],
-                "lift_align": q_K + q_rho - q_L - q_theta},
-        "domain": {"product": q_D + q_theta - q_ds, "constant_up": q_D + q_theta - q_d,
-                   "constant_down": q_d - q_ds},
-        "velocity_gain": {"product": q_g},
-    }
+    shifts = Shifts(
+        rho=ProductShift(product=q_R + q_theta - q_rho),
+        plane=SumShifts(product=q_a + q_rho - q_s, constant_up=q_a + q_rho - q_b,
+                        constant_down=q_b - q_s),
+        law=LawShifts(product=tuple(q_K + q_rho - q for q in q_out),
+                      lift=tuple(q_L + q_theta - q for q in q_out),
+                      constant_up=q_K + q_rho - q_k,
+                      constant_down=tuple(q_k - q for q in q_out),
+                      lift_align=q_K + q_rho - q_L - q_theta),
+        domain=SumShifts(product=q_D + q_theta - q_ds, constant_up=q_D + q_theta - q_d,
+                         constant_down=q_d - q_ds),
+        velocity_gain=ProductShift(product=q_g))
     _check_shifts(shifts, has_domain)
-    wide_sums = {
-        "rho": float(rho_range.max()) * 2.0 ** (q_R + q_theta),
-        "plane": plane_top * 2.0 ** (q_a + q_rho),
-        "law": float(out_sum.max()) * 2.0 ** (q_K + q_rho),
-        "domain": float(max(domain_sum.max(initial=0.0), np.abs(tree.d).max(initial=0.0)))
-        * 2.0 ** (q_D + q_theta),
-    }
-    if max(wide_sums.values()) >= 2.0**62:
+    wide_sums = WideSums(
+        rho=float(rho_range.max()) * 2.0 ** (q_R + q_theta),
+        plane=plane_top * 2.0 ** (q_a + q_rho),
+        law=float(out_sum.max()) * 2.0 ** (q_K + q_rho),
+        domain=float(max(domain_sum.max(initial=0.0), np.abs(tree.d).max(initial=0.0)))
+        * 2.0 ** (q_D + q_theta))
+    if max(dataclasses.astuple(wide_sums)) >= 2.0**62:
         raise BuildError(f"a 64-bit fixed-point sum could overflow: {wide_sums}")
 
     # Quantised tables and their errors.
@@ -622,7 +596,7 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
                                  clamp)
         wrong_v = [np.maximum(w, f) for w, f in zip(wrong_v, found, strict=True)]
         base += len(table.planes)
-    bounds: dict[str, dict[str, Any]] = {}
+    bounds: dict[str, VariantBound] = {}
     for variant, e_rho, eps, wrong_leaf in zip(variants, e_rho_v, eps_v, wrong_v,
                                                strict=True):
         narrow = variant == "narrow"
@@ -643,20 +617,21 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
         # <name>_step: lam1 = x + (T/n) v rounded; |v| <= 2 box / (T/n) once accepted.
         e_lam1 = 0.5 * ulp(q_theta) + float(dg) * 2.0 * box / gain
         step = bound + _lam1_gain(tree, spec, anchor, n_out) * e_lam1
-        bounds[variant] = {
-            "solve_out": bound.tolist(),
-            "solve_z_m": float(max((bound[i] for i in z_rows), default=0.0)),
-            "first_move_mps2": float(bound[move_rows[0]]),
-            "step_first_move_mps2": float(step[move_rows[0]]),
-            "terms": {"rho_m": e_rho.tolist(), "plane_test_max": float(eps.max(initial=0.0)),
-                      "plane_test": eps.tolist(),
-                      "wrong_leaf": wrong_leaf.tolist(), "lipschitz": lipschitz.tolist(),
-                      "law_evaluation": law_eval.tolist(), "lam1_m": float(e_lam1)},
-        }
+        bounds[variant] = VariantBound(
+            solve_out=tuple(bound.tolist()),
+            solve_z_m=float(max((bound[i] for i in z_rows), default=0.0)),
+            first_move_mps2=float(bound[move_rows[0]]),
+            step_first_move_mps2=float(step[move_rows[0]]),
+            terms=BoundTerms(rho_m=tuple(e_rho.tolist()),
+                             plane_test_max=float(eps.max(initial=0.0)),
+                             plane_test=tuple(eps.tolist()),
+                             wrong_leaf=tuple(wrong_leaf.tolist()),
+                             lipschitz=tuple(lipschitz.tolist()),
+                             law_evaluation=tuple(law_eval.tolist()), lam1_m=float(e_lam1)))
     observer = estimator_constants(spec, q_theta)
     cordic = _cordic_constants(spec, accel)
     attitude = _attitude_bound(cordic, spec, accel)
-    worst_accel = max(v["step_first_move_mps2"] for v in bounds.values())
+    worst_accel = max(v.step_first_move_mps2 for v in bounds.values())
     est_q = observer["q"] if observer else {}
     q = Formats(theta=q_theta, z=q_z, rho=q_rho, plane_sum=q_s, domain_sum=q_ds,
                 out=tuple(q_out), map_reduce=q_R, map_lift=q_L, plane_a=q_a, plane_b=q_b,
@@ -675,50 +650,45 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
         velocity_max=min(INT32_MAX, math.floor(2.0 * box / gain * 2.0**q_theta)),
         **cordic["tables"],
         estimator=EstimatorTables(**observer["tables"]) if observer else None)
-    report = {
-        "api_q": {"theta": q_theta, "position": q_theta, "velocity": q_theta,
-                  "reference": q_theta, "z": q_z, "yaw": API_Q, "accel": API_Q,
-                  "roll": API_Q, "pitch": API_Q, "thrust": API_Q,
-                  **({"disturbance": q_theta} if observer else {})},
-        "q_formats": q.as_dict(),
-        "shifts": shifts,
-        "accumulators": {
-            "wide": "host and Cortex-M4: each sum exact in int64 (SMULL/SMLAL), one "
-                    "rounding; plane tests exact",
-            "narrow": "Cortex-M0+ (no 32x32->64 multiply): int32 accumulators, each "
-                      "product exact from four 16x16->32 MULS and rounded to the sum's "
-                      "format",
-        },
-        "interval_analysis": {
-            "theta_abs_max": box, "theta_rel_abs_max": float(rel_range.max()),
-            "rho_abs_max": rho_range.tolist(),
-            "plane_sum_abs_max": float(plane_sum.max(initial=0.0)),
-            "out_sum_abs_max": out_sum.tolist(),
-            "domain_sum_abs_max": float(domain_sum.max(initial=0.0)),
-            "wide_sum_abs_max": wide_sums,
-            "quantised_rho_abs_max": rho_q.tolist(),
-            "quantised_plane_sum_abs_max": float(plane_q.max(initial=0.0)),
-            "quantised_out_sum_abs_max": out_q_sum.tolist(),
-            "statement": "the final value of every sum is bounded over the domain box "
-                         "(a linear form over a box, with the quantised coefficients' "
-                         "errors added), as is every single rounded term, plus 1/2 per "
-                         "rounded term; each format holds those bounds in an int32 "
-                         "(narrow) or below 2^62 (wide). Partial sums wrap in unsigned "
-                         "arithmetic, so no value overflows for any theta the domain "
-                         "check admits. Saturation happens only where overflow is "
-                         "possible: the box and velocity checks of the inputs "
-                         "(ERR_DOMAIN) and the acceleration clamp.",
-        },
-        "error_bound": {
-            **bounds,
-            "attitude_rad": attitude["angle"],
-            "attitude_vs_float64_rad": attitude["angle"] + worst_accel * math.sqrt(2)
+    report = FixedReport(
+        api_q=ApiFormats(theta=q_theta, position=q_theta, velocity=q_theta,
+                         reference=q_theta, z=q_z, yaw=API_Q, accel=API_Q, roll=API_Q,
+                         pitch=API_Q, thrust=API_Q,
+                         disturbance=q_theta if observer else None),
+        q_formats=q, shifts=shifts,
+        accumulators=Accumulators(
+            wide="host and Cortex-M4: each sum exact in int64 (SMULL/SMLAL), one "
+                 "rounding; plane tests exact",
+            narrow="Cortex-M0+ (no 32x32->64 multiply): int32 accumulators, each "
+                   "product exact from four 16x16->32 MULS and rounded to the sum's "
+                   "format"),
+        interval_analysis=IntervalAnalysis(
+            theta_abs_max=box, theta_rel_abs_max=float(rel_range.max()),
+            rho_abs_max=tuple(rho_range.tolist()),
+            plane_sum_abs_max=float(plane_sum.max(initial=0.0)),
+            out_sum_abs_max=tuple(out_sum.tolist()),
+            domain_sum_abs_max=float(domain_sum.max(initial=0.0)),
+            wide_sum_abs_max=wide_sums,
+            quantised_rho_abs_max=tuple(rho_q.tolist()),
+            quantised_plane_sum_abs_max=float(plane_q.max(initial=0.0)),
+            quantised_out_sum_abs_max=tuple(out_q_sum.tolist()),
+            statement="the final value of every sum is bounded over the domain box "
+                      "(a linear form over a box, with the quantised coefficients' "
+                      "errors added), as is every single rounded term, plus 1/2 per "
+                      "rounded term; each format holds those bounds in an int32 "
+                      "(narrow) or below 2^62 (wide). Partial sums wrap in unsigned "
+                      "arithmetic, so no value overflows for any theta the domain "
+                      "check admits. Saturation happens only where overflow is "
+                      "possible: the box and velocity checks of the inputs "
+                      "(ERR_DOMAIN) and the acceleration clamp."),
+        error_bound=ErrorBound(
+            wide=bounds["wide"], narrow=bounds["narrow"],
+            attitude_rad=attitude["angle"],
+            attitude_vs_float64_rad=attitude["angle"] + worst_accel * math.sqrt(2)
             / spec.vehicle.gravity,
-            "thrust_relative": attitude["thrust_relative"],
-            **({"estimator": observer["bound"]} if observer else {}),
-            "derivation": "empc_gen/fixed.py (module docstring)",
-        },
-    }
+            thrust_relative=attitude["thrust_relative"],
+            estimator=observer["bound"] if observer else None,
+            derivation="empc_gen/fixed.py (module docstring)"))
     return FixedPlan(q=q, tables=tables, shifts=shifts, report=report)
 
 
@@ -755,30 +725,30 @@ def estimator_constants(spec: Spec, q_theta: int) -> dict[str, Any] | None:
     ulp = 2.0**-q_theta
     convert = 0.0 if q_theta >= API_Q else 0.5 * ulp
     predicted = 0.5 * ulp + observer.dt * convert
-    bound = {
-        "per_step_disturbance_mps2": 0.5 * ulp + observer.disturbance_gain * predicted,
-        "per_step_velocity_mps": 0.5 * ulp + (1 + observer.velocity_gain) * predicted,
-        "statement": "rounding per step against the same observer in exact arithmetic "
-                     "(constants exact); not damped by the estimator itself (u = x''(0) - "
-                     "d makes the prediction independent of d), so over k steps at most k "
-                     "times this, until the plant's measured velocity corrects it",
-    }
+    bound = EstimatorBound(
+        per_step_disturbance_mps2=0.5 * ulp + observer.disturbance_gain * predicted,
+        per_step_velocity_mps=0.5 * ulp + (1 + observer.velocity_gain) * predicted,
+        statement="rounding per step against the same observer in exact arithmetic "
+                  "(constants exact); not damped by the estimator itself (u = x''(0) - "
+                  "d makes the prediction independent of d), so over k steps at most k "
+                  "times this, until the plant's measured velocity corrects it")
     ints["bound"] = tuple(int(v) for v in quantise(observer.bound, q_theta)[0])
     return {"q": q, "tables": ints, "bound": bound}
 
 
-def _check_shifts(shifts: dict[str, dict[str, Any]], has_domain: bool) -> None:
+def _check_shifts(shifts: Shifts, has_domain: bool) -> None:
     """Every shift of a product lies in [1, 62] and every constant shift in [0, 62]."""
-    for site, values in shifts.items():
-        if site == "domain" and not has_domain:
+    for site in dataclasses.fields(shifts):
+        if site.name == "domain" and not has_domain:
             continue
+        values = dataclasses.asdict(getattr(shifts, site.name))
         for key, value in values.items():
             for v in np.atleast_1d(value):
                 low = 1 if key in ("product", "lift") else 0
                 if key == "lift_align":
                     low = 0
                 if not low <= int(v) <= 62:
-                    raise BuildError(f"fixed-point shift {site}.{key} = {int(v)} is out of "
+                    raise BuildError(f"fixed-point shift {site.name}.{key} = {int(v)} is out of "
                                      f"range; the spec's magnitudes are too far apart")
 
 

@@ -5,6 +5,10 @@ in one array, encodes a child as an inner node's index or a flagged leaf law (th
 smallest C type that holds both), and shares one reduction/lift map between blocks that
 have equal ones (the paper's axes). `empc_gen.fixed.plan` quantises these tables and
 `empc_gen.emit` writes them.
+
+`table_bytes` is the one model of what the tables take: `node_bytes` and `law_bytes`
+give the tree's and the laws' shares, which tree growth also uses for its flash budget
+(with the smallest encoding, a byte per plane index and child: a lower bound).
 """
 
 from __future__ import annotations
@@ -14,7 +18,9 @@ from typing import Any
 
 import numpy as np
 
+from empc_gen.capi import CORDIC_ITERATIONS, STORE_BYTES
 from empc_gen.errors import BuildError
+from empc_gen.report import TableBytes
 from empc_gen.tree.model import SearchTree
 
 
@@ -120,3 +126,35 @@ def layout(tree: SearchTree) -> Layout:
                   n_block_out=n_block_out, depth=max(t.depth for t in tree.tables),
                   ref_type=ref_type, ref_bytes=ref_bytes, plane_type=plane_type,
                   plane_bytes=plane_bytes)
+
+
+def node_bytes(n_inner: int, plane_bytes: int = 1, ref_bytes: int = 1) -> int:
+    """Return the bytes of the inner nodes: a plane index and two child references each.
+
+    With the defaults, the smallest encoding: a lower bound of any table's nodes.
+    """
+    return n_inner * (plane_bytes + 2 * ref_bytes)
+
+
+def law_bytes(n_entries: int, real: str) -> int:
+    """Return the bytes of ``n_entries`` stored law coefficients of a real type."""
+    return n_entries * STORE_BYTES[real]
+
+
+def table_bytes(tree: SearchTree, lay: Layout, real: str) -> TableBytes:
+    """Return the bytes of every table of ``<name>_data.c`` for a real type."""
+    store = STORE_BYTES[real]
+    n_blocks = len(tree.blocks)
+    return TableBytes(
+        theta_box=0 if tree.uniform_box() is not None else 2 * tree.n_theta * store,
+        domain_rows=len(tree.d) * (tree.n_theta + 1) * store,
+        nodes=node_bytes(lay.n_inner, lay.plane_bytes, lay.ref_bytes),
+        planes=len(lay.planes) * (lay.n_rho + 1) * store,
+        laws=law_bytes(len(lay.laws) * lay.n_block_out * (lay.n_rho + 1), real),
+        block_maps=(n_blocks * (lay.ref_bytes + 1 + lay.n_block_theta + lay.n_block_out)
+                    + len(lay.maps) * (lay.n_rho + lay.n_block_out) * lay.n_block_theta
+                    * store),
+        accel_bounds=4 * store,
+        # anchors, output formats, CORDIC arctangents
+        fixed_point=(tree.n_theta + lay.n_block_out + 4 * CORDIC_ITERATIONS
+                     if real == "fixed" else None))

@@ -1,34 +1,36 @@
 """The one-call pipeline: spec -> formulate -> solve -> tree -> emit -> target report.
 
-`generate` is what ``empc-gen build`` runs, and what the benchmarks and the firmware
-build call: it solves the spec, builds the search tree, renders the C files into a
-staging directory, compiles and measures them for the target (sizes, budgets, and on a
-Cortex-M target the emulated instruction counts), and only then installs the directory
-(atomically: a failure leaves nothing behind).
+`generate` is what ``empc-gen build`` runs, and what the benchmarks, the sweep and the
+firmware build call: it solves the spec (`solve_spec`), builds the search tree and the
+fixed-point plan (`build_tables`), renders the C files once (`empc_gen.emit.render`) into
+a staging directory, compiles and measures them for the target (sizes, budgets, and on a
+Cortex-M target the emulated instruction counts), writes the measured cost
+(``<name>_cost.h``, report.json), and only then installs the directory (atomically: a
+failure leaves nothing behind).
 """
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from empc_gen import fixed
-from empc_gen.emit import (
+from empc_gen.emit import render, report_files
+from empc_gen.errors import BuildError
+from empc_gen.explicit import solve
+from empc_gen.formulate import MPQP, formulate
+from empc_gen.outdir import (
     install_directory,
-    render_files,
     require_fresh_directory,
     staging_directory,
     write_directory,
 )
-from empc_gen.errors import BuildError
-from empc_gen.explicit import solve
-from empc_gen.formulate import MPQP, formulate
+from empc_gen.report import ControllerReport, TargetReport
 from empc_gen.solution import Solution
 from empc_gen.spec import Spec, load_spec
 from empc_gen.tree.growth import build_tree
@@ -46,12 +48,12 @@ class BuildReport:
     directory : Path
         The installed build directory.
     files : tuple of str
-        The files in it (``<name>.h``, ``<name>_internal.h``, ``<name>.c``,
-        ``<name>_data.c``, ``<name>.empc``, ``report.json``).
-    report : dict
-        The content of ``report.json`` (regions, laws, nodes, depth, table bytes,
-        worst-case multiply-adds, the target's sizes and instruction counts under
-        ``"target"``; fixed-point formats and error bounds).
+        The files in it (``<name>.h``, ``<name>_internal.h``, ``<name>_cost.h``,
+        ``<name>.c``, ``<name>_data.c``, ``<name>.empc``, ``report.json``).
+    report : ControllerReport
+        What ``report.json`` holds (regions, laws, nodes, depth, table bytes, worst-case
+        multiply-adds, the target's sizes and instruction counts in ``target``;
+        fixed-point formats and error bounds in ``fixed``).
     spec : Spec
     solution : Solution
         The explicit solution (its regions); ``solution.summary()`` describes it.
@@ -61,15 +63,16 @@ class BuildReport:
 
     directory: Path
     files: tuple[str, ...]
-    report: dict[str, Any]
+    report: ControllerReport
     spec: Spec
     solution: Solution
     tree: SearchTree
 
     @property
-    def target(self) -> dict[str, Any]:
-        """Return the target section of the report (sizes, flags, instructions)."""
-        return dict(self.report["target"])
+    def target(self) -> TargetReport:
+        """Return what the target's toolchain measured (sizes, flags, instructions)."""
+        assert self.report.target is not None  # generate always measures
+        return self.report.target
 
 
 def _same_problem(a: MPQP, b: MPQP) -> bool:
@@ -91,6 +94,13 @@ def solve_spec(spec: Spec, *, separate: bool = True, reduce: bool = True,
         f"{mpqp.n_constraints} constraints")
     return solve(mpqp, separate=separate, reduce=reduce, progress=say,
                  max_regions=spec.solver.max_regions)
+
+
+def build_tables(spec: Spec, solution: Solution, *, progress: Progress | None = None,
+                 max_table_bytes: int | None = None) -> tuple[SearchTree, fixed.FixedPlan | None]:
+    """Return the search tree of a solution and, for ``real = "fixed"``, its plan."""
+    tree = build_tree(solution, spec, progress=progress, max_table_bytes=max_table_bytes)
+    return tree, fixed.plan(tree, spec) if spec.codegen.real == "fixed" else None
 
 
 def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: str = "host",
@@ -141,28 +151,27 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
         solution = solve_spec(spec, separate=separate, reduce=reduce, progress=say)
     elif not _same_problem(solution.mpqp, formulate(spec)):
         raise BuildError(f"{spec.source}: the solution given is not of this spec's mpQP")
-    tree = build_tree(solution, spec, progress=say, max_table_bytes=(
+    tree, plan = build_tables(spec, solution, progress=say, max_table_bytes=(
         spec.codegen.max_flash_bytes if budgets else None))
-    plan = fixed.plan(tree, spec) if spec.codegen.real == "fixed" else None
-    files = render_files(tree, spec, plan=plan)
-    info = json.loads(files["report.json"])
-    staging = write_directory(files, staging_directory(destination) / "out")
+    rendered = render(tree, spec, plan=plan)
+    staging = write_directory(rendered.files, staging_directory(destination) / "out")
     try:
         say(f"compiling for {target}")
-        built = mcu.target_report(staging, target, tree, info, count=target != "host" or (
-            budgets and spec.codegen.max_instructions is not None))
+        measured = mcu.target_report(
+            staging, target, tree, rendered.report,
+            count=target != "host" or (budgets and spec.codegen.max_instructions is not None))
         if budgets:
-            mcu.check_budgets(built, spec.codegen.max_flash_bytes,
+            mcu.check_budgets(measured, spec.codegen.max_flash_bytes,
                               spec.codegen.max_instructions, spec.source)
-        # The figures go into the header's comments and the report; nothing measured changes.
-        files = render_files(tree, spec, plan=plan, measured=built)
-        info = json.loads(files["report.json"])
-        for name in (f"{spec.name}.h", "report.json"):
-            (staging / name).write_bytes(files[name])
+        report = dataclasses.replace(rendered.report, target=measured)
+        measured_files = report_files(report)
+        for name, data in measured_files.items():
+            (staging / name).write_bytes(data)
     except BaseException:
         shutil.rmtree(staging.parent, ignore_errors=True)
         raise
     install_directory(staging, destination)
     shutil.rmtree(staging.parent, ignore_errors=True)
-    return BuildReport(directory=destination, files=tuple(sorted(files)), report=info,
+    return BuildReport(directory=destination,
+                       files=tuple(sorted(rendered.files | measured_files)), report=report,
                        spec=spec, solution=solution, tree=tree)

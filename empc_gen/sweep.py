@@ -44,18 +44,12 @@ from typing import Any
 
 import numpy as np
 
+from empc_gen import pipeline
 from empc_gen.coverage import facet_holes
-from empc_gen.emit import (
-    install_directory,
-    render_files,
-    require_fresh_directory,
-    staging_directory,
-)
+from empc_gen.emit import render, report_files
 from empc_gen.errors import BuildError, EmpcError
-from empc_gen.explicit import solve
-from empc_gen.formulate import formulate
+from empc_gen.outdir import install_directory, require_fresh_directory, staging_directory
 from empc_gen.spec import N_AXES, Spec, load_spec, parse_spec
-from empc_gen.tree.growth import build_tree
 from empc_gen.verify import compare, realistic_thetas, uniform_thetas
 
 Progress = Callable[[str], None]
@@ -446,10 +440,9 @@ def compute_row(base: Mapping[str, Any], combo: Combination, *, source: str = "<
     begin = time.perf_counter()
     try:
         spec = parse_spec(apply(base, combo.settings), source=f"{source} [{combo.label}]")
-        mpqp = formulate(spec)
         start = time.perf_counter()
-        solution = solve(mpqp, max_regions=spec.solver.max_regions)
-        problems = solution.solutions
+        solution = pipeline.solve_spec(spec)
+        mpqp, problems = solution.mpqp, solution.solutions
         partial.fields |= {
             "solve_seconds": time.perf_counter() - start,
             "regions": solution.n_regions, "laws": solution.n_laws,
@@ -474,13 +467,14 @@ def compute_row(base: Mapping[str, Any], combo: Combination, *, source: str = "<
                            "worst_rel_error": check.worst_rel_error,
                            "overlaps": check.overlaps,
                            "check_seconds": time.perf_counter() - start}
-        if build:
-            files = render_files(build_tree(solution, spec), spec)
-            info = json.loads(files["report.json"])
+        if build:  # the pipeline's stages, as empc-gen build runs them (no target measured)
+            tree, plan = pipeline.build_tables(spec, solution)
+            rendered = render(tree, spec, plan=plan)
+            files = rendered.files | report_files(rendered.report)
+            info = rendered.report
             partial.fields["tree"] = TreeReport(
-                nodes=int(info["nodes"]), depth=int(info["depth"]),
-                table_bytes=int(info["table_bytes_total"]),
-                multiply_adds=int(info["worst_case_multiply_adds"]["step"]),
+                nodes=info.nodes, depth=info.depth, table_bytes=info.table_bytes_total,
+                multiply_adds=info.worst_case_multiply_adds.step,
                 directory=combo.directory)
     except Exception as exc:
         partial.fields["row_seconds"] = time.perf_counter() - begin

@@ -13,7 +13,6 @@ C API is written once, in ``templates/header.h.j2``.
 from __future__ import annotations
 
 import functools
-import json
 import re
 import shutil
 import subprocess
@@ -24,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from empc_gen.errors import BuildError
+from empc_gen.report import read_report
 
 STRICT_CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic")
 SECTION_CFLAGS = ("-ffunction-sections", "-fdata-sections")  # --gc-sections keeps what runs
@@ -134,17 +134,6 @@ def require_tool(tool: str, target: Target) -> None:
         raise BuildError(f"{tool}: not found; the {target.name} target needs it{hint}")
 
 
-def read_report(directory: str | Path) -> dict[str, Any]:
-    """Return ``DIR/report.json`` of a build directory."""
-    path = Path(directory) / "report.json"
-    try:
-        report: dict[str, Any] = json.loads(path.read_text())
-        str(report["name"]), str(report["real"]), int(report["n_theta"]), int(report["n_z"])
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise BuildError(f"{directory}: not a build directory ({exc})") from None
-    return report
-
-
 def compile_objects(directory: str | Path, target: str | Target,
                     workdir: str | Path | None = None, *, name: str | None = None,
                     ) -> list[Path]:
@@ -169,7 +158,7 @@ def compile_objects(directory: str | Path, target: str | Target,
     """
     tgt = get_target(target)
     directory = Path(directory)
-    name = name or read_report(directory)["name"]
+    name = name or read_report(directory).name
     require_tool(tgt.cc, tgt)
     out = Path(workdir) if workdir is not None else Path(
         tempfile.mkdtemp(prefix=f"empc_{tgt.name}_"))
@@ -203,7 +192,7 @@ def stack_usage(directory: str | Path, target: str | Target, *,
     """
     tgt = get_target(target)
     directory = Path(directory)
-    name = name or read_report(directory)["name"]
+    name = name or read_report(directory).name
     with tempfile.TemporaryDirectory(prefix="empc_stack_") as tmp:
         proc = subprocess.run([tgt.cc, *tgt.cflags, "-fstack-usage", "-fcallgraph-info=su",
                                "-I", str(directory), "-c", str(directory / f"{name}.c"),

@@ -16,11 +16,20 @@
 #include <stdint.h>
 
 #include "empc.h"
+#include "empc_cost.h"
 
 #ifndef CPU_HZ
 #define CPU_HZ 16000000u /* core clock (SysTick counts it); the Makefile passes CPU_HZ */
 #endif
-#define CONTROL_HZ 50u   /* the spec's [codegen] rate_hz */
+#define CONTROL_HZ 50u   /* the SysTick rate: the spec's [codegen] rate_hz */
+#define STACK_BYTES 2048u  /* what this example leaves for the step (see the linker script) */
+
+/* The controller was generated for this rate, and its step's stack (as measured for this
+ * target by empc-gen build --target) fits: compile-time checks, C99 style. */
+typedef char controller_built_for_this_rate[((unsigned)EMPC_RATE_HZ == CONTROL_HZ) ? 1 : -1];
+#ifdef EMPC_COST_STACK_STEP_BYTES
+typedef char step_stack_fits[(EMPC_COST_STACK_STEP_BYTES <= STACK_BYTES) ? 1 : -1];
+#endif
 
 /* ---- core registers (ARMv6-M / ARMv7-M system control space) ----------------------- */
 #define SYST_CSR (*(volatile uint32_t *)0xE000E010u)  /* SysTick control and status */

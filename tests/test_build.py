@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 from pathlib import Path
 
@@ -11,10 +12,11 @@ import pytest
 from conftest import REPO, VARIANT_SPECS, daqp_solve, solved, variant
 from empc_gen.bezier import bernstein_gram
 from empc_gen.build import load
-from empc_gen.emit import render_files, write_directory
-from empc_gen.explicit import Solution
+from empc_gen.emit import render_files
 from empc_gen.formulate import theta_from
+from empc_gen.outdir import write_directory
 from empc_gen.reference import Trajectory, horizon_points
+from empc_gen.solution import Solution
 from empc_gen.spec import Spec
 from empc_gen.tree import SearchTree, build_tree
 from empc_gen.verify import realistic_thetas, uniform_thetas
@@ -215,14 +217,28 @@ def test_load_takes_the_report_generate_returned(tmp_path: Path) -> None:
 
 
 def test_controller_refuses_a_non_build_directory(tmp_path: Path) -> None:
+    """No report, a report that is not one (each refusal names the field), a missing C file."""
     from empc_gen.errors import BuildError
 
     with pytest.raises(BuildError, match="not a build directory"):
         load(tmp_path)
-    (tmp_path / "report.json").write_text('{"name": "empc", "real": "float32", "n_theta": 12, '
-                                          '"n_z": 6, "n_ref": 8, "disturbance": null}')
+    spec = variant()
+    out = write_directory(render_files(build_tree(solved(spec), spec), spec), tmp_path / "b")
+    report = json.loads((out / "report.json").read_text())
+    for change, words in ((lambda r: r.pop("n_ref"), "n_ref: missing"),
+                          (lambda r: r.update(n_z="6"), "n_z: expected an integer"),
+                          (lambda r: r["table_bytes"].update(laws=1.5),
+                           "table_bytes.laws: expected an integer"),
+                          (lambda r: r.update(real="float16"), "real: unknown value")):
+        broken = json.loads(json.dumps(report))
+        change(broken)
+        (out / "report.json").write_text(json.dumps(broken))
+        with pytest.raises(BuildError, match=f"not a report empc-gen wrote.*{words}"):
+            load(out)
+    (out / "report.json").write_text(json.dumps(report))
+    (out / "empc.c").unlink()
     with pytest.raises(BuildError, match=r"empc\.c: missing"):
-        load(tmp_path)
+        load(out)
 
 
 def random_segments(rng: np.random.Generator, degree: int) -> list[tuple[np.ndarray, float]]:

@@ -89,7 +89,8 @@ def test_build_writes_the_controller_and_inspect_reads_it(
     assert f"tree: {report['nodes']} nodes, {report['planes']} planes" in printed
     assert f"tables {report['table_bytes_total']} bytes (float32, outputs full)" in printed
     assert sorted(p.name for p in out.iterdir()) == [
-        "empc.c", "empc.empc", "empc.h", "empc_data.c", "empc_internal.h", "report.json"]
+        "empc.c", "empc.empc", "empc.h", "empc_cost.h", "empc_data.c", "empc_internal.h",
+        "report.json"]
     assert main(["inspect", str(out / "empc.empc")]) == 0
     assert "1849 regions" in capsys.readouterr().out
     # A second build into the same directory is refused before any work, nothing changes.
@@ -117,7 +118,8 @@ def test_force_replaces_an_existing_build_whole(tmp_path: Path,
     assert "--force" in capsys.readouterr().err
     assert main(["build", str(PAPER_TOML), "-o", str(out), "--force"]) == 0
     assert sorted(p.name for p in out.iterdir()) == [
-        "empc.c", "empc.empc", "empc.h", "empc_data.c", "empc_internal.h", "report.json"]
+        "empc.c", "empc.empc", "empc.h", "empc_cost.h", "empc_data.c", "empc_internal.h",
+        "report.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ctl"]   # no staging left behind
 
 

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from conftest import REPO, solved, variant
-from empc_gen.emit import c_real, render_files, write_directory
+from empc_gen.emit import c_real, render_files
 from empc_gen.errors import BuildError
+from empc_gen.outdir import write_directory
 from empc_gen.toolchain import STRICT_CFLAGS, header_declarations
 from empc_gen.tree import build_tree
 
@@ -55,7 +56,8 @@ def test_compiles_strictly_with_only_read_only_data(tmp_path: Path, compiler: st
                                                     outputs: str) -> None:
     out = build_dir(tmp_path, real=real, outputs=outputs)
     assert sorted(p.name for p in out.iterdir()) == [
-        "empc.c", "empc.empc", "empc.h", "empc_data.c", "empc_internal.h", "report.json"]
+        "empc.c", "empc.empc", "empc.h", "empc_cost.h", "empc_data.c", "empc_internal.h",
+        "report.json"]
     for source in ("empc.c", "empc_data.c"):
         obj = out / source.replace(".c", ".o")
         subprocess.run([compiler, *STRICT, "-c", str(out / source), "-o", str(obj)],
@@ -228,3 +230,68 @@ def test_compile_matrix_arm(matrix_builds: dict[str, Path]) -> None:
                                        "-o", os.devnull], capture_output=True, text=True)
                 assert proc.returncode == 0 and not proc.stderr, (
                     f"{key}/{source} ({arch}): {proc.stderr}")
+
+
+def test_fixed_point_conversion_helpers_for_every_format(tmp_path: Path) -> None:
+    """The header's to_fixed / to_real for every q in [-8, 30] against the Python boundary
+    (`empc_gen.build.to_fixed`), under UBSan: a negative q once shifted by a negative
+    amount (1L << q), which is undefined."""
+    from empc_gen.build import to_fixed
+
+    out = build_dir(tmp_path, real="fixed", outputs="first_move")
+    values = [0.0, 1.0, -1.0, 0.3, -2.75, 123.456, -4096.5, 1e6, -3e9, float("nan")]
+    program = tmp_path / "conv.c"
+    program.write_text(
+        '#include <math.h>\n#include <stdio.h>\n#include "empc.h"\nint main(void) {\n'
+        f"    const double x[] = {{ {', '.join(repr(v) if v == v else 'NAN' for v in values)} }};"
+        "\n    int q, i;\n    for (q = -8; q <= 30; ++q) {\n"
+        f"        for (i = 0; i < {len(values)}; ++i) {{\n"
+        "            int32_t v = empc_to_fixed(x[i], q);\n"
+        '            printf("%d %ld %.17g\\n", q, (long)v, empc_to_real(v, q));\n'
+        "        }\n    }\n    return 0;\n}\n")
+    exe = tmp_path / "conv"
+    subprocess.run(["gcc", *STRICT, "-fsanitize=undefined", "-fno-sanitize-recover=all",
+                    "-I", str(out), str(program), "-lm", "-o", str(exe)], check=True,
+                   capture_output=True)
+    lines = subprocess.run([str(exe)], check=True, capture_output=True,
+                           text=True).stdout.splitlines()
+    assert len(lines) == 39 * len(values)
+    for index, line in enumerate(lines):
+        q, integer, real = line.split()
+        assert int(q) == index // len(values) - 8
+        expected = int(to_fixed([values[index % len(values)]], int(q))[0])
+        assert int(integer) == expected
+        assert float(real) == expected * 2.0 ** -int(q)
+
+
+def test_header_states_the_specs_constants(tmp_path: Path) -> None:
+    """The rate, bounds, boxes and version integers of the header, compiled and printed,
+    are the spec's values and empc_gen.version's."""
+    from empc_gen.emit import render_files as render
+    from empc_gen.spec import load_spec
+    from empc_gen.version import VERSION
+
+    data = (REPO / "examples" / "paper_offset_free.toml").read_text().replace(
+        "theta_box = 1000.0", "theta_box = 1000.0\nrelative_box = 30.0").replace(
+        "accel_min = [-3.0, -3.0]", "accel_min = [-3.0, -2.75]")
+    (tmp_path / "spec.toml").write_text(data)
+    spec = load_spec(tmp_path / "spec.toml")
+    out = write_directory(render(build_tree(solved(spec), spec), spec), tmp_path / "out")
+    names = ["RATE_HZ", "ACCEL_MIN_X_MPS2", "ACCEL_MIN_Y_MPS2", "ACCEL_MAX_X_MPS2",
+             "ACCEL_MAX_Y_MPS2", "DISTURBANCE_BOUND_X_MPS2", "DISTURBANCE_BOUND_Y_MPS2",
+             "THETA_BOX_M", "RELATIVE_BOX_M", "GENERATOR_VERSION_MAJOR",
+             "GENERATOR_VERSION_MINOR", "GENERATOR_VERSION_PATCH"]
+    program = tmp_path / "consts.c"
+    program.write_text('#include <stdio.h>\n#include "empc.h"\n'
+                       "typedef char rate_is_an_integer_expression["
+                       "((int)EMPC_RATE_HZ == 50) ? 1 : -1];\nint main(void) {\n"
+                       + "".join(f'    printf("%.17g\\n", (double)EMPC_{n});\n' for n in names)
+                       + "    return 0;\n}\n")
+    subprocess.run(["gcc", *STRICT, "-I", str(out), str(program), "-o", str(tmp_path / "c")],
+                   check=True, capture_output=True)
+    printed = [float(v) for v in subprocess.run([str(tmp_path / "c")], check=True,
+                                                capture_output=True, text=True).stdout.split()]
+    assert spec.disturbance is not None
+    assert printed == [spec.codegen.rate_hz, *spec.mpc.accel_min[:1], spec.mpc.accel_min[1],
+                       *spec.mpc.accel_max, *spec.disturbance.bound_mps2,
+                       spec.domain.theta_box, 30.0, *VERSION]

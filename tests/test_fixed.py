@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from conftest import REPO, VARIANT_SPECS, solved, variant
-from empc_gen.build import Controller, load
-from empc_gen.emit import render_files, write_directory
+from empc_gen.build import Controller, load, to_fixed
+from empc_gen.emit import render_files
 from empc_gen.formulate import formulate
+from empc_gen.outdir import write_directory
 from empc_gen.toolchain import STRICT_CFLAGS
 from empc_gen.tree import SearchTree, build_tree
 from empc_gen.verify import realistic_thetas, uniform_thetas
@@ -61,18 +62,19 @@ def step_args(theta: np.ndarray, tree: SearchTree, gain: float) -> tuple:
 def test_fixed_point_within_its_derived_bound(built, variant_flags: list[str]) -> None:
     spec_name, tree, out = built
     controller = load(out, extra_cflags=variant_flags)
-    report = controller.report
+    fixed_report = controller.report.fixed
+    assert fixed_report is not None
     kind = "narrow" if variant_flags else "wide"
-    bound = report["error_bound"][kind]
-    q = report["api_q"]["theta"]
+    bound = getattr(fixed_report.error_bound, kind)
+    q = fixed_report.api_q.theta
     spec = variant(**VARIANT_SPECS.get(spec_name, {}))
     gain = spec.mpc.horizon_s / spec.mpc.degree
     worst_z, worst_move = 0.0, 0.0
     for theta in samples(tree, spec_name, 1500):
         position, velocity, reference = step_args(theta, tree, gain)
-        position = np.round(position * 2.0**q) / 2.0**q
-        velocity = np.round(velocity * 2.0**q) / 2.0**q
-        reference = np.round(reference * 2.0**q) / 2.0**q
+        position = to_fixed(position, q) * 2.0**-q   # what the C receives
+        velocity = to_fixed(velocity, q) * 2.0**-q
+        reference = to_fixed(reference, q) * 2.0**-q
         exact = np.concatenate([reference, np.ravel(np.column_stack(
             [position, position + gain * velocity]))])
         status, law = tree.evaluate(exact)
@@ -80,13 +82,13 @@ def test_fixed_point_within_its_derived_bound(built, variant_flags: list[str]) -
         assert command.status == status
         worst_move = max(worst_move, float(np.abs(command.accel - law[tree.move]).max()))
         if tree.outputs == "full":
-            quantised = np.round(exact * 2.0**q) / 2.0**q  # what solve() receives
+            quantised = to_fixed(exact, q) * 2.0**-q  # what solve() receives
             status_z, z = controller.solve(quantised)
             z_law = tree.evaluate(quantised)[1][:tree.n_z]
             assert status_z == status
             worst_z = max(worst_z, float(np.abs(z - z_law).max()))
-    assert worst_move <= bound["step_first_move_mps2"]
-    assert worst_z <= bound["solve_z_m"]
+    assert worst_move <= bound.step_first_move_mps2
+    assert worst_z <= bound.solve_z_m
     assert worst_move > 0.0  # the comparison sees the quantisation at all
 
 
@@ -177,7 +179,8 @@ def test_walk_terms_cover_the_exact_worst_case(tmp_path: Path, kind: str) -> Non
 def test_cordic_attitude_against_libm(built) -> None:
     spec_name, tree, out = built
     controller = load(out)
-    bound = controller.report["error_bound"]
+    assert controller.report.fixed is not None
+    bound = controller.report.fixed.error_bound
     spec = variant(**VARIANT_SPECS.get(spec_name, {}))
     g, mass = spec.vehicle.gravity, spec.vehicle.mass_kg
     gain = spec.mpc.horizon_s / spec.mpc.degree
@@ -191,15 +194,15 @@ def test_cordic_attitude_against_libm(built) -> None:
                                   step_args(theta, tree, gain)[2])
         assert command.status == 0
         ax, ay = command.accel                      # the C's own acceleration
-        psi = np.round(yaw * 2.0**16) / 2.0**16      # the yaw the C receives
+        psi = to_fixed([yaw], 16)[0] * 2.0**-16      # the yaw the C receives
         s, c = np.sin(psi), np.cos(psi)
         norm = np.sqrt(ax * ax + ay * ay + g * g)
         roll = np.arcsin((-ax * s + ay * c) / norm)
         pitch = np.arctan(-(ax * c + ay * s) / g)
         worst_angle = max(worst_angle, abs(command.roll - roll), abs(command.pitch - pitch))
         worst_thrust = max(worst_thrust, abs(command.thrust - mass * norm) / (mass * norm))
-    assert worst_angle <= bound["attitude_rad"]
-    assert worst_thrust <= bound["thrust_relative"]
+    assert worst_angle <= bound.attitude_rad
+    assert worst_thrust <= bound.thrust_relative
 
 
 def test_narrow_product_equals_exact_rounding(built, tmp_path: Path) -> None:
@@ -242,7 +245,8 @@ def test_hostile_integers_under_sanitizers(built) -> None:
     rng = np.random.default_rng(11)
     for flags in ([], NARROW):
         controller: Controller = load(out, extra_cflags=[*flags, *sanitize])
-        q = controller.api_q["theta"]
+        assert controller.api_q is not None
+        q = controller.api_q.theta
         big = (2**31 - 1) / 2.0**q                      # saturates to +-INT32_MAX
         box = float(tree.theta_ub.max())
         seen = set()

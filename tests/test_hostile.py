@@ -16,8 +16,9 @@ from hypothesis import strategies as st
 from conftest import REPO, dump_toml, paper_dict, solved, variant
 from empc_gen.build import load
 from empc_gen.cli import main
-from empc_gen.emit import render_files, write_directory
+from empc_gen.emit import render_files
 from empc_gen.errors import SpecError, TreeError
+from empc_gen.outdir import write_directory
 from empc_gen.spec import parse_spec
 from empc_gen.tree import build_tree, dumps, loads
 

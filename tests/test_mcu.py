@@ -17,9 +17,10 @@ import pytest
 from conftest import PAPER_TOML, REPO, paper_dict, solved
 from empc_gen import mcu
 from empc_gen.build import Command, Controller, load
-from empc_gen.emit import render_files, write_directory
+from empc_gen.emit import render_files
 from empc_gen.errors import BuildError
 from empc_gen.formulate import formulate
+from empc_gen.outdir import write_directory
 from empc_gen.spec import Spec, parse_spec
 from empc_gen.tree import build_tree
 from empc_gen.tree import load as load_tree
@@ -48,7 +49,7 @@ def emulator(request: pytest.FixtureRequest, paper, tmp_path_factory: pytest.Tem
 
 def deepest_of(out: Path, **options: int) -> np.ndarray:
     """`mcu.deepest_thetas` of a build directory's tree (its real type from the report)."""
-    real = mcu.read_report(out)["real"]
+    real = mcu.read_report(out).real
     return mcu.deepest_thetas(load_tree(out / "empc.empc"), float32=real == "float32",
                               **options)
 
@@ -59,7 +60,7 @@ def command_vector(command: Command) -> np.ndarray:
 
 def test_both_targets_compile_with_werror(paper, tmp_path: Path) -> None:
     _, out, ctl = paper
-    table_bytes = ctl.report["table_bytes_total"]
+    table_bytes = ctl.report.table_bytes_total
     for name in ARM_TARGETS:
         target = mcu.TARGETS[name]
         assert {"-Werror", "-Wall", "-Wextra", "-pedantic"} <= set(target.cflags)
@@ -141,7 +142,8 @@ def test_fixed_point_build_needs_no_float_and_matches_the_host(tmp_path: Path) -
     out = write_directory(render_files(build_tree(solution, spec), spec),
                           tmp_path / "fixed")
     ctl = load(out)
-    bound = ctl.report["error_bound"]  # the C arithmetic's bounds against the exact law
+    assert ctl.report.fixed is not None
+    bound = ctl.report.fixed.error_bound  # the C arithmetic's bounds against the exact law
     gain = spec.mpc.horizon_s / spec.mpc.degree
     rng = np.random.default_rng(11)
     thetas = np.vstack([realistic_thetas(spec, formulate(spec), 8, rng),
@@ -160,9 +162,8 @@ def test_fixed_point_build_needs_no_float_and_matches_the_host(tmp_path: Path) -
                 assert np.array_equal(run.outputs, z)
                 assert np.array_equal(step.outputs, command_vector(host))
             else:                     # int32 accumulators (no 32x32->64 multiply)
-                z_tol = bound["narrow"]["solve_z_m"] + bound["wide"]["solve_z_m"]
-                a_tol = (bound["narrow"]["step_first_move_mps2"]
-                         + bound["wide"]["step_first_move_mps2"])
+                z_tol = bound.narrow.solve_z_m + bound.wide.solve_z_m
+                a_tol = bound.narrow.step_first_move_mps2 + bound.wide.step_first_move_mps2
                 assert np.abs(run.outputs - z).max() <= z_tol
                 assert np.abs(step.outputs[:2] - host.accel).max() <= a_tol
 
@@ -300,8 +301,9 @@ def test_firmware_builds_boots_and_steps_on_a_tick(paper, tmp_path: Path) -> Non
         main_c = [line for line in proc.stdout.splitlines() if line.endswith(
             f"main.c -o build/{name}/main.o")]
         assert len(main_c) == 1 and " ".join(measured["cflags"]) in main_c[0]
-        header = (firmware / "build" / name / "controller" / "empc.h").read_text()
-        assert f"step {measured['instructions']['step_worst']}" in header
+        cost = (firmware / "build" / name / "controller" / "empc_cost.h").read_text()
+        assert (f"#define EMPC_COST_INSTRUCTIONS_STEP {measured['instructions']['step_worst']}\n"
+                in cost)
     for name, cpu in (("m4f", arm.UC_CPU_ARM_CORTEX_M4), ("m0plus", arm.UC_CPU_ARM_CORTEX_M0)):
         seen = boot(firmware / "build" / name / "firmware.elf", cpu)
         vectors, symbols = seen["vectors"], seen["symbols"]

@@ -12,9 +12,10 @@ import pytest
 from conftest import PAPER_TOML, dump_toml, load_bench, paper_dict, solved
 from empc_gen.build import load
 from empc_gen.cli import main
-from empc_gen.emit import render_files, write_directory
+from empc_gen.emit import render_files
 from empc_gen.errors import SpecError
 from empc_gen.flatness import attitude as flatness
+from empc_gen.outdir import write_directory
 from empc_gen.sim.flight import SimulationError, fly, metrics
 from empc_gen.sim.quadrotor import E3, Airframe, Quadrotor, rotation
 from empc_gen.sim.scenario import Scenario, load_scenario, parse_scenario
@@ -108,7 +109,8 @@ def test_fixed_point_flight_matches_the_float32_one(paper_flight, tmp_path: Path
     tree = build_tree(solution, spec)
     controller = load(write_directory(render_files(tree, spec), tmp_path / "c"))
     log = fly(spec, scenario, controller, tree)   # raises if C and law differ beyond the bound
-    bound = controller.report["error_bound"]["wide"]["step_first_move_mps2"]
+    assert controller.report.fixed is not None
+    bound = controller.report.fixed.error_bound.wide.step_first_move_mps2
     assert np.all(log.array("c_python_accel_diff") <= bound)
     figures, figures32 = metrics(log, spec, scenario), metrics(log32, spec32, scenario)
     assert abs(figures["tracking_rms_m"] - figures32["tracking_rms_m"]) < 1e-3
@@ -562,7 +564,8 @@ def test_offset_free_estimate_converges_to_the_drag_of_the_wind(tmp_path: Path) 
 def test_offset_free_fixed_point_flight_with_its_estimator(tmp_path: Path) -> None:
     """real = "fixed" with [disturbance]: the integer estimator flies as the float one."""
     spec, scenario, _, tree, controller = _offset_free(tmp_path, "fixed", CALM_WIND)
-    assert "estimator" in controller.report["error_bound"]
+    assert controller.report.fixed is not None
+    assert controller.report.fixed.error_bound.estimator is not None
     log = fly(spec, scenario, controller, tree, plant="builtin")  # law within its bound
     figures = metrics(log, spec, scenario)
     assert figures["final_error_m"] < 0.005 and figures["status_counts"] == {

@@ -13,9 +13,10 @@ import pytest
 from conftest import VARIANT_SPECS, daqp_solve, dump_toml, paper_dict, solved, variant
 from empc_gen.build import load
 from empc_gen.capi import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK, STATUS_UNAVAILABLE
-from empc_gen.emit import render_files, write_directory
+from empc_gen.emit import render_files
 from empc_gen.errors import BuildError, TreeError
 from empc_gen.formulate import acceleration_rows, control_points, theta_from
+from empc_gen.outdir import write_directory
 from empc_gen.polytope import VERTEX_DIM_LIMIT
 from empc_gen.solution import Solution
 from empc_gen.spec import Spec, load_spec, parse_spec

@@ -43,6 +43,7 @@ from empc_gen.mcu.link import (
 )
 from empc_gen.mcu.report import check_budgets, target_report, window_counts
 from empc_gen.mcu.walks import deepest_thetas, path_lengths
+from empc_gen.report import read_report
 from empc_gen.toolchain import (
     LIBM_NAMES,
     LINK_FLAGS,
@@ -51,7 +52,6 @@ from empc_gen.toolchain import (
     Target,
     compile_objects,
     get_target,
-    read_report,
     section_sizes,
     soft_float_helpers,
     stack_usage,

@@ -19,12 +19,12 @@ from empc_gen.bezier import FloatArray
 from empc_gen.errors import EmpcError
 from empc_gen.mcu.emulator import Emulator, StepInput, summary
 from empc_gen.mcu.walks import deepest_thetas
+from empc_gen.report import read_report
 from empc_gen.toolchain import (
     TARGETS,
     Target,
     compile_objects,
     get_target,
-    read_report,
     section_sizes,
     soft_float_helpers,
     undefined_symbols,
@@ -77,7 +77,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         report = read_report(args.directory)
-        thetas, gain = np.zeros((0, 0)), report.get("velocity_gain_s")  # T / n
+        thetas, gain = np.zeros((0, 0)), report.velocity_gain_s  # T / n
         rng = np.random.default_rng(args.seed)
         if args.spec is not None:
             from empc_gen.formulate import formulate
@@ -86,8 +86,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             spec = load_spec(args.spec)
             thetas = realistic_thetas(spec, formulate(spec), args.n, rng)
             gain = spec.mpc.horizon_s / spec.mpc.degree
-        tree = load_tree(args.directory / f"{report['name']}.empc")
-        deepest = deepest_thetas(tree, float32=report["real"] == "float32")
+        tree = load_tree(args.directory / f"{report.name}.empc")
+        deepest = deepest_thetas(tree, float32=report.real == "float32")
         yaws = rng.uniform(-math.pi, math.pi, size=max(len(thetas), len(deepest)))
         result = {name: _figures(args.directory, get_target(name), thetas, yaws, deepest, gain)
                   for name in (args.target or ["cortex-m4f", "cortex-m0plus"])}

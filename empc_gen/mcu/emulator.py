@@ -32,7 +32,8 @@ from empc_gen.mcu.link import (
     STOP_ADDRESS,
     link_elf,
 )
-from empc_gen.toolchain import Target, get_target, read_report, run_tool
+from empc_gen.report import ControllerReport, read_report
+from empc_gen.toolchain import Target, get_target, run_tool
 
 MAX_INSTRUCTIONS = 20_000_000
 
@@ -358,18 +359,18 @@ class Emulator:
     workdir : str or Path, optional
         Where the objects and the ELF (`elf`) are kept; by default they are built in a
         temporary directory, removed once the ELF is loaded (`elf` is then None).
-    report : dict, optional
+    report : ControllerReport, optional
         The build's report; by default read from ``report.json``.
 
     Inputs are floats, converted for the build's real type: float32 and float64 are
     stored as such; ``fixed`` as ``round(x * 2**q)`` in int32 with q from
-    ``report["api_q"]`` per argument (saturated to +-(2**31 - 1), NaN as 0, as
+    ``report.api_q`` per argument (saturated to +-(2**31 - 1), NaN as 0, as
     `empc_gen.build.Controller` converts), and outputs are divided back by ``2**q``.
     """
 
     def __init__(self, directory: str | Path, target: str | Target = "cortex-m4f", *,
                  workdir: str | Path | None = None,
-                 report: dict[str, Any] | None = None) -> None:
+                 report: ControllerReport | None = None) -> None:
         self.directory = Path(directory)
         self.report = report if report is not None else read_report(self.directory)
         self.target = get_target(target)
@@ -383,21 +384,19 @@ class Emulator:
             with tempfile.TemporaryDirectory(prefix=f"empc_{self.target.name}_") as tmp:
                 self.machine = Machine(link_elf(self.directory, self.target, tmp,
                                                 report_data=self.report), self.target)
-        self.real = str(self.report["real"])
-        self.n_theta, self.n_z = int(self.report["n_theta"]), int(self.report["n_z"])
-        self.n_ref = int(self.report["n_ref"])
-        self.n_disturbance = self.n_theta - 4 - self.n_ref  # 2 with [disturbance], else 0
-        delay = int(self.report.get("measurement_delay_ticks", 0))
-        rate = float(self.report.get("rate_hz", 1.0))
-        self.lead_s = delay * dyadic(1.0 / rate)  # = delay * estimator.step_s(spec)
+        self.real = str(self.report.real)
+        self.n_theta, self.n_z = self.report.n_theta, self.report.n_z
+        self.n_ref = self.report.n_ref
+        self.n_disturbance = self.report.n_disturbance  # 2 with [disturbance], else 0
+        delay = self.report.measurement_delay_ticks
+        self.lead_s = delay * dyadic(1.0 / self.report.rate_hz)  # delay * estimator.step_s
         self._width = 8 if self.real == "float64" else 4
 
     def _q(self, key: str) -> int:
-        try:
-            return int(self.report["api_q"][key])
-        except (KeyError, TypeError, ValueError):
-            raise BuildError(f"{self.directory}/report.json: fixed build without "
-                             f"api_q[{key!r}]") from None
+        api_q = self.report.api_q
+        if api_q is None:
+            raise BuildError(f"{self.directory}: a floating-point build has no API formats")
+        return api_q.q(key)
 
     def encode(self, values: Any, key: str, count: int) -> bytes:
         """Return the bytes of ``count`` values of one argument in the build's real type."""

@@ -9,15 +9,14 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
-from typing import Any
 
+from empc_gen.report import ControllerReport, read_report
 from empc_gen.templating import render
 from empc_gen.toolchain import (
     Target,
     compile_objects,
     get_target,
     link_flags,
-    read_report,
     run_tool,
 )
 from empc_gen.version import __version__
@@ -43,7 +42,7 @@ def linker_script(path: str | Path, *, entry: str = "mcu_driver_solve",
 
 def link_elf(directory: str | Path, target: str | Target,
              workdir: str | Path | None = None, *,
-             report_data: dict[str, Any] | None = None) -> Path:
+             report_data: ControllerReport | None = None) -> Path:
     """Link a build directory's controller with the emulation driver into an ELF.
 
     The driver (``mcu_driver.c.j2``) and the controller are compiled with the target's
@@ -57,17 +56,17 @@ def link_elf(directory: str | Path, target: str | Target,
     """
     tgt = get_target(target)
     directory = Path(directory)
-    report: dict[str, Any] = report_data if report_data is not None else read_report(directory)
-    name = report["name"]
+    report = report_data if report_data is not None else read_report(directory)
+    name = report.name
     out = Path(workdir) if workdir is not None else Path(
         tempfile.mkdtemp(prefix=f"empc_{tgt.name}_"))
     objects = compile_objects(directory, tgt, out, name=name)
     driver = out / "mcu_driver.c"
     driver.write_text(render("mcu_driver.c.j2", name=name, NAME=name.upper(),
                              version=__version__,
-                             disturbance=report.get("disturbance") is not None,
-                             window=report["real"] != "fixed", max_segments=MAX_SEGMENTS,
-                             delay=int(report.get("measurement_delay_ticks", 0))))
+                             disturbance=report.disturbance is not None,
+                             window=report.real != "fixed", max_segments=MAX_SEGMENTS,
+                             delay=report.measurement_delay_ticks))
     run_tool([tgt.cc, *tgt.cflags, "-I", str(directory), "-c", str(driver), "-o",
               str(out / "mcu_driver.o")], f"compiling the emulation driver for {tgt.name}")
     script = linker_script(out / "mcu_emu.ld")

@@ -6,14 +6,23 @@ import importlib.util
 import math
 import shutil
 import tempfile
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from empc_gen.errors import BuildError
 from empc_gen.mcu.emulator import Emulator, StepInput
 from empc_gen.mcu.walks import deepest_thetas
+from empc_gen.report import (
+    ControllerReport,
+    FunctionStack,
+    InstructionCounts,
+    Sections,
+    StackUsage,
+    TargetReport,
+    WindowCounts,
+)
 from empc_gen.toolchain import (
     TOOLCHAIN_HINT,
     Target,
@@ -28,7 +37,7 @@ from empc_gen.tree.model import SearchTree
 
 
 def target_report(directory: str | Path, target: str | Target, tree: SearchTree,
-                  info: dict[str, Any], *, count: bool) -> dict[str, Any]:
+                  info: ControllerReport, *, count: bool) -> TargetReport:
     """Return what ``empc-gen build --target`` records in report.json ("target").
 
     The compiler and flags always; when the compiler is present, the section sizes of the
@@ -45,102 +54,101 @@ def target_report(directory: str | Path, target: str | Target, tree: SearchTree,
     target : str or Target
     tree : SearchTree
         The law those files evaluate.
-    info : dict
-        Their report (`empc_gen.emit.report`: name, real type, sizes, API formats).
+    info : ControllerReport
+        Their report (`empc_gen.emit.render`: name, real type, sizes, API formats).
     count : bool
         Emulate and count instructions.
 
     Returns
     -------
-    dict
+    TargetReport
     """
     tgt = get_target(target)
-    out: dict[str, Any] = {"name": tgt.name, "cc": tgt.cc, "cflags": list(tgt.cflags)}
+    head = TargetReport(name=tgt.name, cc=tgt.cc, cflags=tuple(tgt.cflags))
     if shutil.which(tgt.cc) is None:
-        out["sizes"] = None
-        out["missing"] = f"{tgt.cc} not found ({TOOLCHAIN_HINT})"
-        return out
+        return replace(head, missing=f"{tgt.cc} not found ({TOOLCHAIN_HINT})")
     with tempfile.TemporaryDirectory(prefix=f"empc_{tgt.name}_") as tmp:
-        objects = compile_objects(directory, tgt, Path(tmp), name=info["name"])
-        sizes = section_sizes(objects, tgt)
+        objects = compile_objects(directory, tgt, Path(tmp), name=info.name)
+        sizes = {obj: Sections(**kinds)
+                 for obj, kinds in section_sizes(objects, tgt).items()}
         symbols = undefined_symbols(objects, tgt)
     total = sizes["total"]
-    out |= {"sizes": sizes, "flash_bytes": total["text"] + total["rodata"] + total["data"],
-            "ram_bytes": total["data"] + total["bss"], "undefined_symbols": sorted(symbols),
-            "float_helpers": sorted(soft_float_helpers(symbols)),
-            "stack_bytes": stack_usage(directory, tgt, name=info["name"])}
-    if out["stack_bytes"] is None:
-        out["stack_missing"] = (f"{tgt.cc} has no -fstack-usage -fcallgraph-info=su "
-                                f"(gcc 10 or later has both)")
+    stack = stack_usage(directory, tgt, name=info.name)
+    missing = None
     if tgt.cpu is None:
-        out["instructions_missing"] = ("counted on a Cortex-M target only (--target "
-                                       "cortex-m4f or cortex-m0plus)")
+        missing = "counted on a Cortex-M target only (--target cortex-m4f or cortex-m0plus)"
     elif importlib.util.find_spec("unicorn") is None:
-        out["instructions_missing"] = ("the unicorn package is not installed "
-                                       "(pip install 'empc-gen[mcu]')")
+        missing = "the unicorn package is not installed (pip install 'empc-gen[mcu]')"
     elif not count:
-        out["instructions_missing"] = "not counted"
-    if "instructions_missing" not in out:
-        emulator = Emulator(directory, tgt, report=info)
-        deepest = deepest_thetas(tree, float32=info["real"] == "float32", limit=4)
-        yaws = np.linspace(-math.pi, math.pi, 9)
-        velocity_gain = float(info["velocity_gain_s"])
-        solve = ([emulator.solve(th).instructions for th in deepest]
-                 if info["outputs"] == "full" else [])
-        step = [emulator.run(StepInput.from_theta(
-                    th, velocity_gain, yaw, n_disturbance=emulator.n_disturbance,
-                    lead_s=emulator.lead_s)).instructions
-                for th in deepest for yaw in yaws]
-        out["instructions"] = {"solve_worst": max(solve, default=None),
-                               "step_worst": max(step),
-                               "inputs": f"{len(deepest)} theta on the longest tree walks, "
-                                         "step at 9 yaws in [-pi, pi]"}
-        if info["real"] != "fixed":
-            out["instructions"]["reference_window"] = window_counts(emulator)
-    return out
+        missing = "not counted"
+    out = replace(
+        head, sizes=sizes, flash_bytes=total.text + total.rodata + total.data,
+        ram_bytes=total.data + total.bss, undefined_symbols=tuple(sorted(symbols)),
+        float_helpers=tuple(sorted(soft_float_helpers(symbols))),
+        stack_bytes=None if stack is None else StackUsage(
+            functions={f: FunctionStack(bytes=v["bytes"], plus_library=tuple(v["plus_library"]))
+                       for f, v in stack["functions"].items()},
+            method=stack["method"]),
+        stack_missing=(None if stack is not None else f"{tgt.cc} has no -fstack-usage "
+                       f"-fcallgraph-info=su (gcc 10 or later has both)"),
+        instructions_missing=missing)
+    if missing is not None:
+        return out
+    emulator = Emulator(directory, tgt, report=info)
+    deepest = deepest_thetas(tree, float32=info.real == "float32", limit=4)
+    yaws = np.linspace(-math.pi, math.pi, 9)
+    solve = ([emulator.solve(th).instructions for th in deepest]
+             if info.outputs == "full" else [])
+    step = [emulator.run(StepInput.from_theta(
+                th, info.velocity_gain_s, yaw, n_disturbance=emulator.n_disturbance,
+                lead_s=emulator.lead_s)).instructions
+            for th in deepest for yaw in yaws]
+    return replace(out, instructions=InstructionCounts(
+        solve_worst=max(solve, default=None), step_worst=max(step),
+        inputs=f"{len(deepest)} theta on the longest tree walks, step at 9 yaws in [-pi, pi]",
+        reference_window=window_counts(emulator) if info.real != "fixed" else None))
 
 
-def window_counts(emulator: Emulator) -> dict[str, Any]:
+def window_counts(emulator: Emulator) -> WindowCounts:
     """Return the instructions of ``<name>_reference_window`` on a 3-segment reference.
 
     Three segments of the reference degree m, 5 s each, the horizon T of the build: at
     t = 0.5 s (inside the first, eq. 20), across the first boundary (5 - T/2), across
     the end (15 - T/2) and past it (20 s, the end point held).
     """
-    report = emulator.report
     degree = emulator.n_ref // 2 - 1
-    horizon = float(report["horizon_s"])
+    horizon = emulator.report.horizon_s
     j = np.arange(degree + 1, dtype=float)
     segments = [(np.stack([10.0 * (k + j / max(degree, 1)), 2.0 * k + j * j / 4]), 5.0)
                 for k in range(3)]
     times = {"inside": 0.5, "across_boundary": 5.0 - horizon / 2,
              "across_end": 15.0 - horizon / 2, "past_end": 20.0}
     counts = {k: emulator.reference_window(segments, t).instructions for k, t in times.items()}
-    return {**counts, "worst": max(counts.values()),
-            "inputs": "3 segments of degree m, 5 s each (mcu.window_counts)"}
+    return WindowCounts(**counts, worst=max(counts.values()),
+                        inputs="3 segments of degree m, 5 s each (mcu.window_counts)")
 
 
-def check_budgets(info: dict[str, Any], max_flash_bytes: int | None,
+def check_budgets(info: TargetReport, max_flash_bytes: int | None,
                   max_instructions: int | None, source: str) -> None:
     """Raise `BuildError` naming the budget when a `target_report` exceeds it."""
-    name = info["name"]
+    name = info.name
     if max_flash_bytes is not None:
-        if info.get("sizes") is None:
-            raise BuildError(f"{source}: [codegen] max_flash_bytes needs {info['missing']}")
-        if info["flash_bytes"] > max_flash_bytes:
-            total = info["sizes"]["total"]
+        if info.sizes is None or info.flash_bytes is None:
+            raise BuildError(f"{source}: [codegen] max_flash_bytes needs {info.missing}")
+        if info.flash_bytes > max_flash_bytes:
+            total = info.sizes["total"]
             raise BuildError(
                 f"{source}: [codegen] max_flash_bytes = {max_flash_bytes} exceeded: the "
-                f"controller takes {info['flash_bytes']} bytes of flash on {name} (text "
-                f"{total['text']} + rodata {total['rodata']} + data {total['data']})")
+                f"controller takes {info.flash_bytes} bytes of flash on {name} (text "
+                f"{total.text} + rodata {total.rodata} + data {total.data})")
     if max_instructions is not None:
-        counted = info.get("instructions")
+        counted = info.instructions
         if counted is None:
-            why = info.get("missing") or info["instructions_missing"]
+            why = info.missing or info.instructions_missing
             raise BuildError(f"{source}: [codegen] max_instructions needs instruction "
                              f"counts: {why}")
-        if counted["step_worst"] > max_instructions:
+        if counted.step_worst > max_instructions:
             raise BuildError(
                 f"{source}: [codegen] max_instructions = {max_instructions} exceeded: "
-                f"the step takes {counted['step_worst']} instructions in the worst case on "
-                f"{name} ({counted['inputs']})")
+                f"the step takes {counted.step_worst} instructions in the worst case on "
+                f"{name} ({counted.inputs})")

@@ -230,11 +230,11 @@ def fly(spec: Spec, scenario: Scenario, controller: Controller | OnlineControlle
     fixed = spec.codegen.real == "fixed"
     if fixed and not isinstance(controller, Controller):
         raise SimulationError("a fixed-point spec flies its compiled controller only")
-    fixed_bound = (float(controller.report["error_bound"]["wide"]["step_first_move_mps2"])
-                   if isinstance(controller, Controller) and fixed else 0.0)
+    fixed_report = controller.report.fixed if isinstance(controller, Controller) else None
+    fixed_bound = (fixed_report.error_bound.wide.step_first_move_mps2
+                   if fixed_report is not None else 0.0)
     # theta's resolution in the C: the real's unit roundoff, or one step of its Q format
-    theta_unit = (2.0 ** -controller.api_q["theta"] if fixed and isinstance(controller, Controller)
-                  else u)
+    theta_unit = 2.0 ** -fixed_report.api_q.theta if fixed_report is not None else u
     for tick in range(ticks):
         t = tick / rate                                   # exact tick times: k / rate
         position, velocity, attitude = vehicle.position, vehicle.velocity, vehicle.attitude
@@ -317,7 +317,8 @@ def _step_state(state: State) -> StepState:
 
 def _quantised(controller: Controller, values: FloatArray) -> FloatArray:
     """Return values as a fixed-point controller receives them (lengths: Q of theta)."""
-    q = 2.0 ** controller.api_q["theta"]
+    assert controller.api_q is not None
+    q = 2.0 ** controller.api_q.theta
     out: FloatArray = np.asarray(controller.to_c(values, "theta"), dtype=float).reshape(
         np.shape(values)) / q
     return out

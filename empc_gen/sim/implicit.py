@@ -34,7 +34,6 @@ class OnlineController:
         self.W_z, self.W_t = first_move_rows(spec, mpqp.n_z, mpqp.n_theta)
         self.lo, self.hi = np.array(spec.mpc.accel_min), np.array(spec.mpc.accel_max)
         self.logic = StepLogic(spec, self.first_move)
-        self.report: dict[str, Any] = {"name": spec.name, "real": "float64"}
         self.real = "float64"
         self.qp_failures = 0
 

@@ -25,9 +25,9 @@ from typing import Any
 import numpy as np
 
 from empc_gen.bezier import FloatArray
-from empc_gen.capi import STORE_BYTES
 from empc_gen.errors import BuildError, TreeError
 from empc_gen.formulate import first_move_rows
+from empc_gen.layout import law_bytes, node_bytes
 from empc_gen.region import DOMAIN, KEY_DIGITS, law_key
 from empc_gen.solution import Solution
 from empc_gen.spec import N_AXES, Outputs, Spec
@@ -90,16 +90,17 @@ class _Budget:
     """
 
     max_bytes: int
-    store: int
+    real: str
     source: str
     spent: int = 0
 
     def tables(self, law_entries: int, inner_nodes: int) -> int:
-        """Return a lower bound of a table's bytes: its laws and `NODE_BYTES_MIN` a node."""
-        return law_entries * self.store + NODE_BYTES_MIN * inner_nodes
+        """Return a lower bound of a table's bytes: its laws and its nodes, a byte an index.
 
-
-NODE_BYTES_MIN = 3  # an inner node's plane index and two child references, a byte each at least
+        The model of `empc_gen.layout.table_bytes` (`law_bytes`, and `node_bytes` with
+        the smallest encoding).
+        """
+        return law_bytes(law_entries, self.real) + node_bytes(inner_nodes)
 
 
 def build_tree(solution: Solution, spec: Spec, *,
@@ -119,7 +120,7 @@ def build_tree(solution: Solution, spec: Spec, *,
     max_table_bytes : int, optional
         The spec's ``[codegen] max_flash_bytes`` where the build checks its budgets: the
         tree stops growing, with a `BuildError` naming that field, once a lower bound of
-        its tables (the laws, and `NODE_BYTES_MIN` per inner node) passes it, instead
+        its tables (the laws, and 3 bytes per inner node) passes it, instead
         of being built in full (minutes, for thousands of regions) and refused after
         the compile.
 
@@ -135,7 +136,7 @@ def build_tree(solution: Solution, spec: Spec, *,
         No tree can be built (deeper than `MAX_DEPTH`, or a node no plane splits).
     """
     budget = (None if max_table_bytes is None else
-              _Budget(max_table_bytes, STORE_BYTES[spec.codegen.real], spec.source))
+              _Budget(max_table_bytes, spec.codegen.real, spec.source))
     outputs = spec.codegen.outputs
     mpqp = solution.mpqp
     n_out = _output_rows(solution, spec, outputs)[0].shape[0]
@@ -232,7 +233,7 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: Float
     max_inner = None
     if budget is not None:
         laws_bytes = budget.tables(len(unique) * unique[0].size, 0)
-        max_inner = (budget.max_bytes - budget.spent - laws_bytes) // NODE_BYTES_MIN
+        max_inner = (budget.max_bytes - budget.spent - laws_bytes) // node_bytes(1)
     try:
         if max_inner is not None and max_inner < 0:
             raise _OverBudgetError(0, 0, 1)          # the laws alone do not fit
