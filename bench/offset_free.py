@@ -38,7 +38,8 @@ from run_info import run_info  # bench/run_info.py
 
 from empc_gen import generate, theta_from
 from empc_gen.build import load
-from empc_gen.sim.flight import fly, metrics
+from empc_gen.sim.flight import fly
+from empc_gen.sim.metrics import metrics
 from empc_gen.sim.scenario import parse_scenario
 from empc_gen.spec import Spec, parse_spec
 from empc_gen.tree import SearchTree

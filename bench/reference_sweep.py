@@ -49,15 +49,9 @@ from run_info import run_info  # bench/run_info.py
 
 from empc_gen import generate
 from empc_gen.build import load
-from empc_gen.sim.flight import (
-    fly,
-    metrics,
-    reference_derivative,
-    reference_excess,
-    steady_window,
-    tracking_error,
-)
-from empc_gen.sim.scenario import parse_scenario
+from empc_gen.sim.flight import fly
+from empc_gen.sim.metrics import metrics, steady_window, tracking_error
+from empc_gen.sim.scenario import parse_scenario, reference_excess
 from empc_gen.spec import parse_spec
 from empc_gen.tree import load as load_tree
 
@@ -136,8 +130,8 @@ def fly_one(job: Job) -> dict[str, Any]:
     at_bound = np.any(estimate >= bound * (1.0 - 1e-6), axis=1)
     after_start = (t >= START_S) & (t < t_f - spec.mpc.horizon_s)
     joints_s = np.arange(1, SEGMENTS) * SEGMENT_S
-    jumps = [np.abs(reference_derivative(scenario.trajectory, j + 1e-9, 2)
-                    - reference_derivative(scenario.trajectory, j - 1e-9, 2)).max()
+    jumps = [np.abs(scenario.trajectory.derivative(j + 1e-9, 2)
+                    - scenario.trajectory.derivative(j - 1e-9, 2)).max()
              for j in joints_s]
     return {"plant": plant, "joints": joints, "speed_mps": speed, "turn_rad": turn, "seed": seed,
             "reference_accel_max_mps2": accel_max, "reference_flagged": bool(excesses),

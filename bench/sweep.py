@@ -38,7 +38,8 @@ from empc_gen import generate
 from empc_gen.build import load
 from empc_gen.explicit import solve
 from empc_gen.formulate import MPQP, formulate
-from empc_gen.sim.flight import fly, metrics
+from empc_gen.sim.flight import fly
+from empc_gen.sim.metrics import metrics
 from empc_gen.sim.scenario import parse_scenario
 from empc_gen.spec import parse_spec
 from empc_gen.sweep import Row, apply, combination, compute_row

@@ -17,12 +17,12 @@ import numpy as np
 from empc_gen.errors import EmpcError, SolverInternalError
 from empc_gen.formulate import MPQP, formulate
 from empc_gen.outdir import install_directory, require_fresh_directory, staging_directory
+from empc_gen.sim.plant import PLANTS
 from empc_gen.solution import Solution
 from empc_gen.spec import Spec, load_spec
 from empc_gen.templating import render
 from empc_gen.tree.empc_file import describe as describe_tree
 from empc_gen.tree.empc_file import load as load_tree
-from empc_gen.verify import verify
 
 EXIT_USER_ERROR = 2
 EXIT_INTERNAL_ERROR = 3
@@ -69,6 +69,8 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
+    from empc_gen.verify import verify
+
     if args.points < 1:
         raise EmpcError(f"--points must be >= 1, got {args.points}")
     spec, solution = _solve(args)
@@ -126,8 +128,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
 def _cmd_sim(args: argparse.Namespace) -> int:
     from empc_gen.build import load
     from empc_gen.pipeline import generate
-    from empc_gen.sim.flight import fly, metrics, reference_excess, write_report
-    from empc_gen.sim.scenario import load_scenario
+    from empc_gen.sim.flight import fly
+    from empc_gen.sim.metrics import metrics, write_report
+    from empc_gen.sim.scenario import load_scenario, reference_excess
 
     target = require_fresh_directory(args.output, force=args.force)
     scenario = load_scenario(args.spec)
@@ -237,7 +240,7 @@ def _parser() -> argparse.ArgumentParser:
                              "rate_hz against the quadrotor model, write metrics, log and plots")
     _structure_flags(sim_cmd)
     _output_flags(sim_cmd, "report")
-    sim_cmd.add_argument("--plant", choices=["builtin", "rotorpy", "rotorpy-drag"],
+    sim_cmd.add_argument("--plant", choices=list(PLANTS),
                          default="builtin", help="the quadrotor flown: ours, or RotorPy's "
                          "(cmd_ctatt) without or with its aerodynamic drag")
     sim_cmd.set_defaults(run=_cmd_sim)

@@ -37,3 +37,7 @@ class TreeError(EmpcError):
 
 class BuildError(EmpcError):
     """Generating, writing or compiling the C controller failed."""
+
+
+class SimulationError(EmpcError):
+    """A flight cannot be run as asked (rates, the plant, C and Python laws disagreeing)."""

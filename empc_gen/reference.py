@@ -117,6 +117,20 @@ class Trajectory:
         seg = self.segments[k]
         return np.asarray(bezier.evaluate(seg.points, (t - starts[k]) / seg.duration_s))
 
+    def derivative(self, t: float, order: int) -> FloatArray:
+        """Return the order-th time derivative of w at t (zero after t_f, the end held)."""
+        starts = self.starts_s
+        if t >= starts[-1]:
+            return np.zeros(N_AXES)
+        k = int(np.searchsorted(starts, t, side="right") - 1)
+        seg = self.segments[k]
+        deriv = np.asarray(seg.points, dtype=float)
+        for level in range(order):
+            if deriv.shape[1] <= 1:
+                return np.zeros(N_AXES)
+            deriv = (seg.degree - level) * np.diff(deriv, axis=1) / seg.duration_s
+        return np.asarray(bezier.evaluate(deriv, (t - starts[k]) / seg.duration_s))
+
     def segment_containing(self, t0: float, t1: float) -> int | None:
         """Return the index of the segment that contains [t0, t1] whole, or None."""
         starts = self.starts_s

@@ -13,13 +13,16 @@ from conftest import PAPER_TOML, dump_toml, load_bench, paper_dict, solved
 from empc_gen.build import load
 from empc_gen.cli import main
 from empc_gen.emit import render_files
-from empc_gen.errors import SpecError
+from empc_gen.errors import SimulationError, SpecError
 from empc_gen.flatness import attitude as flatness
 from empc_gen.outdir import write_directory
-from empc_gen.sim.flight import SimulationError, fly, metrics
+from empc_gen.sim.flight import fly
+from empc_gen.sim.metrics import metrics
+from empc_gen.sim.plant import airframe_of, wind_of
 from empc_gen.sim.quadrotor import E3, Airframe, Quadrotor, rotation
 from empc_gen.sim.scenario import Scenario, load_scenario, parse_scenario
-from empc_gen.sim.sensors import Latency, MeasurementNoise
+from empc_gen.sim.sensors import Fault, Latency, MeasurementNoise
+from empc_gen.sim.vehicle import Setpoint
 from empc_gen.sim.wind import Wind, WindConfig, dryden_length_m
 from empc_gen.spec import load_spec, parse_spec
 from empc_gen.tree import build_tree
@@ -77,7 +80,7 @@ def test_model_hovers_in_equilibrium_and_falls_without_thrust() -> None:
     af = Airframe(mass_kg=1.0, gravity=9.81)
     quad = Quadrotor(af, np.array([0.0, 0.0, -10.0]), np.zeros(3), 0.0)
     for _ in range(500):
-        quad.step(0.002, 0.0, 0.0, 0.0, 10.0)
+        quad.step(0.002, Setpoint(0.0, 0.0, 0.0, 10.0))
     assert np.allclose(quad.position, [0, 0, -10], atol=1e-9)
     state = quad.state.copy()
     state[12] = 0.0  # no thrust: free fall along +z (down)
@@ -196,7 +199,6 @@ def test_in_flight_faults_give_a_status_a_bounded_command_and_recover(
     measurement is flown on (status 0) as if the vehicle had not moved; a 40 m jump of
     the reference is tracked at the acceleration limit while it lasts.
     """
-    from empc_gen.sim.flight import Fault
 
     spec, scenario, tree, controller, _ = paper_flight
     size, status = FAULTS[kind]
@@ -290,7 +292,7 @@ def test_drag_decelerates_a_coasting_vehicle_as_the_drag_law_predicts() -> None:
                            quadratic_drag_coefficient=c_p), (v0, 0.0, 0.0))
     k1, k2 = c_r / mass, c_p / mass
     for step in range(1, 2501):
-        quad.step(INNER_DT, 0.0, 0.0, 0.0, 10.0)
+        quad.step(INNER_DT, Setpoint(0.0, 0.0, 0.0, 10.0))
         if step % 500 == 0:
             t = step * INNER_DT
             decay = np.exp(-k1 * t)
@@ -323,7 +325,7 @@ def test_a_hovering_vehicle_accelerates_toward_a_steady_wind(
     exact = solve_ivp(rhs, (0.0, 5.0), np.zeros(2), t_eval=times, rtol=1e-11, atol=1e-12).y.T
     flown = []
     for step in range(1, 2501):
-        quad.step(INNER_DT, 0.0, 0.0, 0.0, 10.0)
+        quad.step(INNER_DT, Setpoint(0.0, 0.0, 0.0, 10.0))
         if step % 500 == 0:
             flown.append(quad.velocity[:2])
     assert np.allclose(flown, exact, atol=1e-7)
@@ -346,7 +348,7 @@ def test_gusts_reach_the_plant_every_inner_step() -> None:
     for _ in range(1000):
         w = twin.velocity[:2]
         assert np.array_equal(quad.wind_mps[:2], w)
-        quad.step(INNER_DT, 0.0, 0.0, 0.0, 10.0)
+        quad.step(INNER_DT, Setpoint(0.0, 0.0, 0.0, 10.0))
         twin.step()
         v = w + (v - w) * decay
     assert np.allclose(quad.velocity[:2], v, atol=1e-9)
@@ -359,8 +361,8 @@ def test_wind_without_drag_leaves_the_builtin_plant_unchanged() -> None:
                                                              gust_rms_mps=3.0), INNER_DT))
     calm = _level(af, (2.0, 0.0, 0.0))
     for _ in range(200):
-        windy.step(INNER_DT, 0.1, -0.05, 0.0, 10.0)
-        calm.step(INNER_DT, 0.1, -0.05, 0.0, 10.0)
+        windy.step(INNER_DT, Setpoint(0.1, -0.05, 0.0, 10.0))
+        calm.step(INNER_DT, Setpoint(0.1, -0.05, 0.0, 10.0))
     assert np.array_equal(windy.state, calm.state)
 
 
@@ -381,7 +383,7 @@ def test_mass_scale_divides_the_acceleration_for_a_given_thrust() -> None:
     # command a_z = g (1 - scale) balances, z - z_ref = g (scale - 1) / wz^2.
     quad = _level(Airframe(mass_kg=1.0, gravity=9.81, mass_scale=1.2))
     for _ in range(10000):
-        quad.step(INNER_DT, 0.0, 0.0, 0.0, 10.0)
+        quad.step(INNER_DT, Setpoint(0.0, 0.0, 0.0, 10.0))
     wz = 2 * np.pi * quad.af.altitude_natural_hz
     assert quad.position[2] - (-10.0) == pytest.approx(9.81 * 0.2 / wz**2, rel=1e-3)
 
@@ -397,7 +399,7 @@ def test_rotorpy_plant_feels_the_wind_through_its_drag() -> None:
         quad = RotorPyQuadrotor(np.array([0.0, 0.0, -10.0]), np.zeros(3), yaw, aero=aero,
                                 wind=wind)
         for _ in range(250):
-            quad.step(INNER_DT, 0.0, 0.0, yaw, 10.0)
+            quad.step(INNER_DT, Setpoint(0.0, 0.0, yaw, 10.0))
         return quad
 
     quad = hover(True, 0.3)
@@ -457,7 +459,7 @@ def test_scenario_disturbances_default_off_and_parse(tmp_path: Path) -> None:
             plain.latency_ticks, plain.seed) == ((0.0, 0.0), 0.0, 0.0, 1.0, 0, 0)
     assert plain.gust_length_m == pytest.approx(dryden_length_m(10.0))
     assert plain.gust_airspeed_mps == 5.0
-    af = plain.plant_airframe(Airframe(mass_kg=1.0, gravity=9.81))
+    af = airframe_of(load_spec(PAPER_TOML), plain)
     assert af == Airframe(mass_kg=1.0, gravity=9.81)
     data = copy.deepcopy(paper_dict())
     data["scenario"].update(wind_mps=[8.0, -6.0], gust_rms_mps=1.2, drag_coefficient=0.25,
@@ -470,11 +472,11 @@ def test_scenario_disturbances_default_off_and_parse(tmp_path: Path) -> None:
     assert scenario.wind_mps == (8.0, -6.0) and scenario.latency_ticks == 2
     assert scenario.gust_airspeed_mps == 10.0                 # the mean wind speed
     assert scenario.gust_length_m == pytest.approx(dryden_length_m(30.0))
-    config = scenario.wind_config()
+    config = wind_of(scenario)
     assert config == WindConfig(mean_mps=(8.0, -6.0), gust_rms_mps=1.2,
                                 gust_length_m=dryden_length_m(30.0), airspeed_mps=10.0,
                                 seed=42)
-    af = scenario.plant_airframe(Airframe(mass_kg=1.0, gravity=9.81))
+    af = airframe_of(load_spec(PAPER_TOML), scenario)
     assert af.drag_coefficient == 0.25 and af.mass_scale == 1.1
     data["scenario"].update(gust_length_m=12.0, gust_airspeed_mps=3.0)
     scenario = parse_scenario(data)
@@ -614,7 +616,7 @@ def test_measurement_delay_field_is_validated() -> None:
 
 def test_a_reference_the_bounds_cannot_follow_is_named() -> None:
     """A newcomer's curve: 6 m/s, a quarter turn of radius 7 m (v^2 / r = 5.1 m/s^2)."""
-    from empc_gen.sim.flight import reference_excess
+    from empc_gen.sim.scenario import reference_excess
 
     v, r, k = 6.0, 7.0, 0.5523  # cubic Bezier of a quarter circle: handles k r
     turn_s = (np.pi / 2 * r) / v
@@ -679,23 +681,21 @@ def test_reference_sweep_references_have_the_continuity_they_claim() -> None:
     joint, C1 ones only the velocity, and both start at the nominal speed (checked on the
     scenario the sweep flies, against one-sided finite differences at the joints)."""
 
-    from empc_gen.sim.flight import reference_derivative
-
     bench = load_bench("reference_sweep")
     jumps = {}
     for joints in ("C2", "C1"):
         data = paper_dict()
         data["scenario"].update(bench.flight_fields(3.0, 0.8, 1, joints))
         trajectory = parse_scenario(data, "sweep").trajectory
-        velocity0 = reference_derivative(trajectory, 0.0, 1)
+        velocity0 = trajectory.derivative(0.0, 1)
         assert np.linalg.norm(velocity0) == pytest.approx(3.0, rel=0.1)
         assert np.allclose(data["scenario"]["initial_velocity_mps"], velocity0, atol=1e-9)
         worst = {1: 0.0, 2: 0.0}
         for k in range(1, bench.SEGMENTS):
             t = k * bench.SEGMENT_S
             for order in (1, 2):
-                before = reference_derivative(trajectory, t - 1e-7, order)
-                after = reference_derivative(trajectory, t + 1e-7, order)
+                before = trajectory.derivative(t - 1e-7, order)
+                after = trajectory.derivative(t + 1e-7, order)
                 worst[order] = max(worst[order], float(np.abs(after - before).max()))
         assert worst[1] < 1e-5
         jumps[joints] = worst[2]
@@ -705,7 +705,7 @@ def test_reference_sweep_references_have_the_continuity_they_claim() -> None:
 
 def test_domain_margin_is_the_distance_outside_the_box_and_rows() -> None:
     """Against the closed form on the paper's box (|theta_i| <= 1000, no rows)."""
-    from empc_gen.sim.flight import domain_margin
+    from empc_gen.sim.twin import domain_margin
 
     spec = load_spec(PAPER_TOML)
     tree = build_tree(solved(spec), spec)
@@ -723,7 +723,7 @@ def test_a_flight_to_the_edge_of_the_domain_flies_and_a_real_mismatch_stops(
     (float32) and Python (float64) may each put theta on either side; that is no error
     (it was, "t = 23.00 s: C status 0, Python -2", found by bench/sweep.py's flights).
     A disagreement away from the edge still stops the flight."""
-    from empc_gen.sim.flight import domain_margin, edge_tol
+    from empc_gen.sim.twin import domain_margin, edge_tol
 
     data = paper_dict()
     data["domain"]["theta_box"] = 100.0

@@ -1,7 +1,8 @@
 """The implicit controller: the same formulation solved online, one QP per tick.
 
-`OnlineController` has the interface of the compiled `empc_gen.build.Controller` that
-`empc_gen.sim.flight.fly` uses (``init``, ``step``, ``state``, ``report``): at each tick
+`OnlineController` is a `empc_gen.sim.controller.StepController`, as the compiled
+`empc_gen.build.Controller` is (``init``, ``step``, ``state``; no build, so no
+``report``): at each tick
 it forms theta as ``<name>_step`` does (the estimator's twin, `empc_gen.estimator`),
 solves the mpQP at that theta exactly (`empc_gen.verify.ExactQP`: DAQP, its active set
 certified and polished), takes the first move ``u = x''(0) - d`` (eq. 14) clamped to the
@@ -21,6 +22,7 @@ from empc_gen.capi import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK
 from empc_gen.estimator import StepLogic
 from empc_gen.flatness import attitude
 from empc_gen.formulate import MPQP, first_move_rows
+from empc_gen.report import ControllerReport
 from empc_gen.spec import N_AXES, Spec
 from empc_gen.verify import ExactQP
 
@@ -34,6 +36,7 @@ class OnlineController:
         self.W_z, self.W_t = first_move_rows(spec, mpqp.n_z, mpqp.n_theta)
         self.lo, self.hi = np.array(spec.mpc.accel_min), np.array(spec.mpc.accel_max)
         self.logic = StepLogic(spec, self.first_move)
+        self.report: ControllerReport | None = None  # no build behind it
         self.real = "float64"
         self.qp_failures = 0
 

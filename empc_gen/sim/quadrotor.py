@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from empc_gen.bezier import FloatArray
+from empc_gen.sim.vehicle import Setpoint, VehicleState
 from empc_gen.sim.wind import Wind
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -152,10 +153,10 @@ class Quadrotor:
         thrust = af.mass_kg * (af.gravity - accel_z) / max(np.cos(roll) * np.cos(pitch), 0.5)
         return float(thrust), torque
 
-    def step(self, dt: float, roll_cmd: float, pitch_cmd: float, yaw_cmd: float,
-             altitude_m: float) -> None:
+    def step(self, dt: float, setpoint: Setpoint) -> None:
         """Advance one inner-loop period with RK4 (commands held over the step)."""
-        thrust, torque = self.inner_loop(roll_cmd, pitch_cmd, yaw_cmd, altitude_m)
+        thrust, torque = self.inner_loop(setpoint.roll, setpoint.pitch, setpoint.yaw,
+                                         setpoint.altitude_m)
         x = self.state
         k1 = self.derivative(x, thrust, torque)
         k2 = self.derivative(x + dt / 2 * k1, thrust, torque)
@@ -164,6 +165,11 @@ class Quadrotor:
         self.state = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         if self.wind is not None:
             self.wind_mps = self.wind.step()
+
+    def truth(self) -> VehicleState:
+        """Return the true state (`empc_gen.sim.vehicle.Plant`)."""
+        return VehicleState(position=self.position, velocity=self.velocity,
+                            attitude=self.attitude)
 
     @property
     def position(self) -> FloatArray:

@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import EmpcError
 from empc_gen.sim.quadrotor import rotation
+from empc_gen.sim.vehicle import Setpoint, VehicleState
 from empc_gen.sim.wind import Wind
 
 NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -76,19 +77,24 @@ class RotorPyQuadrotor:
         yaw = np.arctan2(R[1, 0], R[0, 0])
         return np.array([roll, pitch, yaw])
 
-    def step(self, dt: float, roll_cmd: float, pitch_cmd: float, yaw_cmd: float,
-             altitude_m: float) -> None:
+    def step(self, dt: float, setpoint: Setpoint) -> None:
         """Advance one inner period: thrust from the altitude PD, attitude from the MPC."""
         position, velocity, (roll, pitch, _) = self.position, self.velocity, self.attitude
         wz = 2 * np.pi * ALTITUDE_NATURAL_HZ
-        accel_z = wz**2 * (-altitude_m - position[2]) - 2 * ALTITUDE_DAMPING * wz * velocity[2]
+        accel_z = (wz**2 * (-setpoint.altitude_m - position[2])
+                   - 2 * ALTITUDE_DAMPING * wz * velocity[2])
         thrust = self.mass * (9.81 - accel_z) / max(np.cos(roll) * np.cos(pitch), 0.5)
-        R_des = NED_TO_ENU @ rotation(roll_cmd, pitch_cmd, yaw_cmd) @ FRD_TO_FLU
+        R_des = NED_TO_ENU @ rotation(setpoint.roll, setpoint.pitch, setpoint.yaw) @ FRD_TO_FLU
         control = {"cmd_thrust": float(thrust), "cmd_q": Rotation.from_matrix(R_des).as_quat()}
         self.state = self.vehicle.step(self.state, control, dt)
         if self.wind is not None:
             self.wind.step()
             self.state["wind"] = self._enu_wind()
+
+    def truth(self) -> VehicleState:
+        """Return the true state in the controller's frame (`empc_gen.sim.vehicle.Plant`)."""
+        return VehicleState(position=self.position, velocity=self.velocity,
+                            attitude=self.attitude)
 
     @property
     def position(self) -> FloatArray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -12,8 +12,8 @@ import numpy as np
 
 from empc_gen.errors import SpecError, TrajectoryError
 from empc_gen.reference import Trajectory
-from empc_gen.sim.quadrotor import Airframe
-from empc_gen.sim.wind import DEFAULT_GUST_AIRSPEED_MPS, WindConfig, dryden_length_m
+from empc_gen.sim.wind import DEFAULT_GUST_AIRSPEED_MPS, dryden_length_m
+from empc_gen.spec import Spec
 
 MAX_FLIGHT_S = 3600.0
 # Upper bounds of the disturbance fields: physical ranges, not tuning limits.
@@ -48,8 +48,8 @@ class Scenario:
     An optional ``stop_decel_mps2`` appends a smooth stop to the reference
     (`Trajectory.with_stop`) instead of holding the end point at speed.
 
-    Disturbances, all optional and off by default (the plant side; the flight loop
-    wires them with `wind_config`, `plant_airframe`, `empc_gen.sim.sensors`):
+    Disturbances, all optional and off by default (the plant side, which
+    `empc_gen.sim.plant.make_plant` builds, and the sensors, `empc_gen.sim.sensors`):
 
     wind_mps : (float, float)
         Mean wind (x, y), the air's velocity (where it blows to), m/s; |w| <= 50.
@@ -93,16 +93,44 @@ class Scenario:
     mass_scale: float = 1.0
     seed: int = 0
 
-    def wind_config(self) -> WindConfig:
-        """Return the wind this scenario flies in (`empc_gen.sim.wind.Wind` takes it)."""
-        return WindConfig(mean_mps=self.wind_mps, gust_rms_mps=self.gust_rms_mps,
-                          gust_length_m=self.gust_length_m,
-                          airspeed_mps=self.gust_airspeed_mps, seed=self.seed)
 
-    def plant_airframe(self, nominal: Airframe) -> Airframe:
-        """Return the builtin plant's airframe: the nominal one with this drag and mass."""
-        return replace(nominal, drag_coefficient=self.drag_coefficient,
-                       mass_scale=self.mass_scale)
+@dataclass(frozen=True)
+class AccelerationExcess:
+    """Where the reference's own acceleration leaves the bounds the law can command."""
+
+    t_s: float
+    axis: str
+    accel_mps2: float
+    limit_mps2: float
+
+
+def reference_excess(spec: Spec, scenario: Scenario) -> tuple[float, list[AccelerationExcess]]:
+    """Return the reference's largest |acceleration| and the stretches it cannot follow.
+
+    A reference is followable only where its acceleration lies in the command's box
+    shrunk by the disturbance bound (the command must also cancel d):
+    ``[accel_min + bound, accel_max - bound]`` per axis. Checked at the controller's
+    ticks; each stretch of consecutive ticks outside is reported once, at its worst.
+    """
+    rate = spec.codegen.rate_hz
+    bound = (np.array(spec.disturbance.bound_mps2) if spec.disturbance is not None
+             else np.zeros(2))
+    lo, hi = np.array(spec.mpc.accel_min) + bound, np.array(spec.mpc.accel_max) - bound
+    times = np.arange(round(scenario.trajectory.duration_s * rate) + 1) / rate
+    accel = np.array([scenario.trajectory.derivative(t, 2) for t in times])
+    excesses: list[AccelerationExcess] = []
+    for axis in range(2):
+        outside = (accel[:, axis] < lo[axis]) | (accel[:, axis] > hi[axis])
+        edges = np.flatnonzero(np.diff(np.r_[0, outside.astype(int), 0]))
+        for start, stop in zip(edges[::2], edges[1::2], strict=True):
+            worst = start + int(np.argmax(np.abs(accel[start:stop, axis])))
+            value = float(accel[worst, axis])
+            excesses.append(AccelerationExcess(t_s=float(times[worst]), axis="xy"[axis],
+                                               accel_mps2=value,
+                                               limit_mps2=float(hi[axis] if value > 0
+                                                                else lo[axis])))
+    return float(np.abs(accel).max()) if len(accel) else 0.0, sorted(
+        excesses, key=lambda x: x.t_s)
 
 
 def _fail(source: str, key: str, problem: str) -> SpecError:

@@ -1,7 +1,11 @@
-"""Measurement effects between the vehicle and the controller: noise and latency.
+"""The sensors part of the flight loop: what the controller sees of the vehicle.
 
-Both act on the controller's measurement vector ``[x, y, vx, vy]`` (position m,
-velocity m/s) once per controller tick, and neither touches the plant.
+`Sensors.measure` turns the plant's true state into the controller's `Measurement`
+(position and velocity in the horizontal plane, and the yaw, which the inner loop
+measures exactly) through seeded noise, a latency and the in-flight `Fault` s;
+`Sensors.reference` passes the reference on, shifted where a reference fault says so.
+Noise and latency act on the measurement vector ``[x, y, vx, vy]`` (position m,
+velocity m/s) once per controller tick, and nothing here touches the plant.
 
 - `MeasurementNoise`: seeded Gaussian white noise, independent per component and per
   tick, standard deviation ``position_std_m`` on x, y and ``velocity_std_mps`` on vx, vy.
@@ -16,10 +20,16 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
 from empc_gen.bezier import FloatArray
+from empc_gen.errors import SimulationError
+from empc_gen.sim.scenario import Scenario
+from empc_gen.sim.vehicle import VehicleState
 
 NOISE_STREAM = 1  # spawn key of the measurement noise's generator (the wind uses the root)
 
@@ -75,3 +85,95 @@ class Latency:
             self._fifo.extend([value] * self.ticks)
         self._fifo.append(value)
         return np.array(self._fifo[0])
+
+
+class FaultKind(StrEnum):
+    """What an in-flight `Fault` does (members equal their strings)."""
+
+    NAN_MEASUREMENT = "nan_measurement"
+    STALE_MEASUREMENT = "stale_measurement"
+    REFERENCE_JUMP = "reference_jump"
+    OUT_OF_DOMAIN = "out_of_domain"
+
+
+FAULT_KINDS: tuple[str, ...] = tuple(FaultKind)
+
+
+@dataclass(frozen=True)
+class Fault:
+    """An in-flight fault over ``[start_s, end_s)``.
+
+    ``nan_measurement``: position and velocity read NaN; ``stale_measurement``: they stay
+    at their value when the fault began; ``reference_jump``: the reference control
+    points jump by ``size_m`` along x; ``out_of_domain``: the measured position is
+    ``size_m`` off along x (put it beyond the domain to test that refusal).
+    """
+
+    kind: FaultKind | str
+    start_s: float
+    end_s: float
+    size_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise SimulationError(f"unknown fault {self.kind!r}; one of {', '.join(FAULT_KINDS)}")
+        object.__setattr__(self, "kind", FaultKind(self.kind))
+
+    def active(self, t: float) -> bool:
+        """Return whether the fault acts at time t."""
+        return self.start_s <= t < self.end_s
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the controller receives at a tick: x, y (m), vx, vy (m/s) and the yaw (rad)."""
+
+    position: FloatArray
+    velocity: FloatArray
+    yaw: float
+
+    @property
+    def vector(self) -> FloatArray:
+        """Return ``[x, y, vx, vy]``."""
+        return np.concatenate([self.position, self.velocity])
+
+
+class Sensors:
+    """The scenario's noise and latency, and the in-flight faults, between plant and law."""
+
+    def __init__(self, scenario: Scenario, faults: Sequence[Fault] = ()) -> None:
+        self.noise = MeasurementNoise(scenario.position_noise_m, scenario.velocity_noise_mps,
+                                      scenario.seed)
+        self.latency = Latency(scenario.latency_ticks)
+        self.faults = tuple(faults)
+        self._stale: FloatArray | None = None  # held from the first stale fault's start
+
+    def measure(self, t: float, truth: VehicleState) -> Measurement:
+        """Return the controller's measurement at time t: noisy, then delayed, then faulty.
+
+        The sensor's noise travels with its sample through the latency; the yaw is the
+        inner loop's, measured exactly.
+        """
+        measured = self.latency.push(self.noise.apply(np.r_[truth.position[:2],
+                                                            truth.velocity[:2]]))
+        for fault in self.faults:
+            if (fault.kind == FaultKind.STALE_MEASUREMENT and fault.start_s <= t
+                    and self._stale is None):
+                self._stale = measured.copy()
+            if not fault.active(t):
+                continue
+            if fault.kind == FaultKind.NAN_MEASUREMENT:
+                measured = np.full(4, np.nan)
+            elif fault.kind == FaultKind.STALE_MEASUREMENT and self._stale is not None:
+                measured = self._stale
+            elif fault.kind == FaultKind.OUT_OF_DOMAIN:
+                measured = measured + np.array([fault.size_m, 0.0, 0.0, 0.0])
+        return Measurement(position=measured[:2], velocity=measured[2:],
+                           yaw=float(truth.attitude[2]))
+
+    def reference(self, t: float, reference: FloatArray) -> FloatArray:
+        """Return the reference control points (x row, y row) the controller gets at t."""
+        for fault in self.faults:
+            if fault.kind == FaultKind.REFERENCE_JUMP and fault.active(t):
+                reference = reference + np.array([[fault.size_m], [0.0]])
+        return reference
