@@ -355,13 +355,24 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
     if name in _C_HEADERS:
         raise top.fail("name", f"{name}.h would hide the standard header <{name}.h>; "
                        f"choose another name, got {name!r}")
-
     vt = top.table("vehicle")
     vehicle = Vehicle(mass_kg=vt.number("mass_kg", positive=True),
                       gravity=vt.number("gravity", positive=True))
     vt.finish()
+    mpc = _mpc(top.table("mpc"))
+    domain = _domain(top.table("domain"))
+    codegen = _codegen(top.table("codegen"))
+    disturbance = (_disturbance(top.table("disturbance"), mpc, codegen)
+                   if "disturbance" in top.data else None)
+    solver = _solver(top.table("solver")) if "solver" in top.data else SolverSpec()
+    top.raw("scenario")  # the flight scenario, validated by empc_gen.sim.scenario
+    top.finish()
+    return Spec(name=name, vehicle=vehicle, mpc=mpc, domain=domain, codegen=codegen,
+                source=source, solver=solver, disturbance=disturbance)
 
-    mt = top.table("mpc")
+
+def _mpc(mt: _Table) -> MPCSpec:
+    """Validate ``[mpc]``: the horizon, degrees, constraints, weights and bounds."""
     horizon_s = mt.number("horizon_s", positive=True, maximum=60.0,
                           why="a prediction horizon of minutes is not a tracking MPC",
                           minimum=0.01, why_min="shorter, the cost matrices' powers of T "
@@ -403,13 +414,15 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
                 f"bounds; axis {'xy'[axis]}: [{lo!r}, {hi!r}]",
             )
     mt.finish()
-    mpc = MPCSpec(horizon_s=horizon_s, degree=degree, reference_degree=reference_degree,
-                  check_points=check_points, P=weights["P"], Q=weights["Q"], R=weights["R"],
-                  accel_min=accel_min, accel_max=accel_max,
-                  acceleration_cost=AccelerationCost(acceleration_cost),
-                  constraints=Constraints(constraints))
+    return MPCSpec(horizon_s=horizon_s, degree=degree, reference_degree=reference_degree,
+                   check_points=check_points, P=weights["P"], Q=weights["Q"], R=weights["R"],
+                   accel_min=accel_min, accel_max=accel_max,
+                   acceleration_cost=AccelerationCost(acceleration_cost),
+                   constraints=Constraints(constraints))
 
-    dt = top.table("domain")
+
+def _domain(dt: _Table) -> Domain:
+    """Validate ``[domain]``: the theta box, and the optional relative box."""
     relative_box = (dt.number("relative_box", positive=True)
                     if "relative_box" in dt.data else None)
     domain = Domain(theta_box=dt.number("theta_box", positive=True, maximum=MAX_THETA_BOX_M,
@@ -417,8 +430,11 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
                                         "conditioning fails"),
                     relative_box=relative_box)
     dt.finish()
+    return domain
 
-    ct = top.table("codegen")
+
+def _codegen(ct: _Table) -> Codegen:
+    """Validate ``[codegen]``: the real type, outputs, budgets, delay and rate."""
     real = ct.string("real")
     if real not in REAL_TYPES:
         raise ct.fail("real", f"must be one of {', '.join(REAL_TYPES)}; got {real!r}")
@@ -440,35 +456,35 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
                                         why="an outer loop, not a motor loop"),
                       outputs=Outputs(outputs), measurement_delay_ticks=delay, **budgets)
     ct.finish()
+    return codegen
 
-    disturbance = None
-    if "disturbance" in top.data:
-        dst = top.table("disturbance")
-        bound = dst.pair("bound_mps2", positive=True)
-        for axis, b in enumerate(bound):
-            lo, hi = mpc.accel_min[axis], mpc.accel_max[axis]
-            if not b < min(-lo, hi):
-                raise dst.fail("bound_mps2", f"the command -d that cancels a disturbance up to "
-                               f"the bound must lie strictly inside [accel_min, accel_max]; "
-                               f"axis {'xy'[axis]}: bound {b!r} with [{lo!r}, {hi!r}]")
-        bandwidth = dst.number("bandwidth_hz", positive=True)
-        if bandwidth > codegen.rate_hz / 10.0:
-            raise dst.fail("bandwidth_hz", f"must be <= rate_hz / 10 = {codegen.rate_hz / 10:g} "
-                           f"(ten samples per period of the estimator), got {bandwidth!r}")
-        dst.finish()
-        disturbance = Disturbance(bound_mps2=bound, bandwidth_hz=bandwidth)
+
+def _disturbance(dst: _Table, mpc: MPCSpec, codegen: Codegen) -> Disturbance:
+    """Validate ``[disturbance]``: the bound inside the command's box, the bandwidth."""
+    bound = dst.pair("bound_mps2", positive=True)
+    for axis, b in enumerate(bound):
+        lo, hi = mpc.accel_min[axis], mpc.accel_max[axis]
+        if not b < min(-lo, hi):
+            raise dst.fail("bound_mps2", f"the command -d that cancels a disturbance up to "
+                           f"the bound must lie strictly inside [accel_min, accel_max]; "
+                           f"axis {'xy'[axis]}: bound {b!r} with [{lo!r}, {hi!r}]")
+    bandwidth = dst.number("bandwidth_hz", positive=True)
+    if bandwidth > codegen.rate_hz / 10.0:
+        raise dst.fail("bandwidth_hz", f"must be <= rate_hz / 10 = {codegen.rate_hz / 10:g} "
+                       f"(ten samples per period of the estimator), got {bandwidth!r}")
+    dst.finish()
+    return Disturbance(bound_mps2=bound, bandwidth_hz=bandwidth)
+
+
+def _solver(st: _Table) -> SolverSpec:
+    """Validate ``[solver]``: the region limit."""
     solver = SolverSpec()
-    if "solver" in top.data:
-        st = top.table("solver")
-        if "max_regions" in st.data:
-            solver = SolverSpec(max_regions=st.integer(
-                "max_regions", minimum=1, why="a count of critical regions",
-                maximum=100_000_000, why_max="the solver keeps every region in memory"))
-        st.finish()
-    top.raw("scenario")  # the flight scenario, validated by empc_gen.sim.scenario
-    top.finish()
-    return Spec(name=name, vehicle=vehicle, mpc=mpc, domain=domain, codegen=codegen,
-                source=source, solver=solver, disturbance=disturbance)
+    if "max_regions" in st.data:
+        solver = SolverSpec(max_regions=st.integer(
+            "max_regions", minimum=1, why="a count of critical regions",
+            maximum=100_000_000, why_max="the solver keeps every region in memory"))
+    st.finish()
+    return solver
 
 
 def load_spec(path: str | Path) -> Spec:

@@ -251,12 +251,12 @@ def test_any_failure_is_a_row_not_a_crash(monkeypatch: pytest.MonkeyPatch) -> No
     row, files = compute_row(paper_dict(), combo, points=10)
     assert row.error is not None and row.error.startswith("SpecError: ") and files == {}
     assert not row.ok and row.status == "error"
-    import empc_gen.sweep
+    from empc_gen.sweep import rows
 
     def broken(*args: Any, **kwargs: Any) -> None:
         raise ZeroDivisionError("inside the check")
 
-    monkeypatch.setattr(empc_gen.sweep, "compare", broken)
+    monkeypatch.setattr(rows, "compare", broken)
     row, _ = compute_row(paper_dict(), combination({"mpc.degree": 3}), points=10)
     assert row.error == "ZeroDivisionError: inside the check"
     assert row.regions == 81 and row.holes == 0 and row.worst_rel_error is None  # kept
