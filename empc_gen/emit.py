@@ -121,8 +121,9 @@ def render(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None = None)
     report = controller_report(tree, spec, lay, plan if real == "fixed" else None)
     box = tree.uniform_box()
     if plan is not None and real == "fixed":
-        context = _shared_context(tree, spec, lay, report) | _fixed_context(plan, box)
-        return Rendered(_files(tree, spec, "controller_fixed.c.j2", context), report)
+        context = (_shared_context(tree, spec, lay, report)
+                   | _fixed_context(plan, box, spec.name.upper()))
+        return Rendered(_files(tree, spec, context), report)
     observer = estimator.gains(spec)
 
     def reals(values: Any) -> list[str]:
@@ -150,7 +151,7 @@ def render(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None = None)
         "accel_lo": reals(spec.mpc.accel_min), "accel_hi": reals(spec.mpc.accel_max),
         **_window_context(spec, real),
     }
-    return Rendered(_files(tree, spec, "controller.c.j2", context), report)
+    return Rendered(_files(tree, spec, context), report)
 
 
 def report_files(report: ControllerReport) -> dict[str, bytes]:
@@ -289,7 +290,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
     }
 
 
-def _fixed_context(plan: fixed.FixedPlan, box: float | None) -> dict[str, Any]:
+def _fixed_context(plan: fixed.FixedPlan, box: float | None, NAME: str) -> dict[str, Any]:
     """Return the integer tables and formats of a ``real = "fixed"`` build."""
     tab = plan.tables
 
@@ -301,7 +302,7 @@ def _fixed_context(plan: fixed.FixedPlan, box: float | None) -> dict[str, Any]:
 
     return {
         "fixed": True, "c_type": C_TYPES["fixed"], "q": plan.q,
-        "estimator": tab.estimator, "shifts": plan.shifts,
+        "estimator": tab.estimator, "step": tab.step, "shifts": plan.shifts,
         "theta_box": str(tab.box) if box is not None else None,
         "theta_lb": ints(tab.theta_lb), "theta_ub": ints(tab.theta_ub),
         "domain": matrix(tab.domain) if len(tab.domain) else [],
@@ -313,6 +314,9 @@ def _fixed_context(plan: fixed.FixedPlan, box: float | None) -> dict[str, Any]:
         "theta_anchor": ints(tab.theta_anchor), "out_q": ints(tab.out_q),
         "cordic_atan": ints(tab.atan), "velocity_gain": tab.velocity_gain,
         "velocity_max": (tab.velocity_max if tab.velocity_max < fixed.INT32_MAX else None),
+        # what the delay prediction's velocity may reach (INT32_MAX: no bound of its own)
+        "velocity_limit": (f"{NAME}_VELOCITY_MAX" if tab.velocity_max < fixed.INT32_MAX
+                           else "INT32_MAX"),
         "hover_thrust": tab.hover_thrust, "gravity_w": tab.gravity_w,
         "inverse_gain": tab.inverse_gain, "mass_over_gain": tab.mass_over_gain,
         "half_pi": tab.half_pi, "two_pi_q28": tab.two_pi_q28,
@@ -320,14 +324,13 @@ def _fixed_context(plan: fixed.FixedPlan, box: float | None) -> dict[str, Any]:
     }
 
 
-def _files(tree: SearchTree, spec: Spec, controller: str,
-           context: dict[str, Any]) -> dict[str, bytes]:
-    """Render the header, the evaluator template ``controller``, the data and the .empc."""
+def _files(tree: SearchTree, spec: Spec, context: dict[str, Any]) -> dict[str, bytes]:
+    """Render the header, the evaluator (one skeleton for every real type), the data, the .empc."""
     name = spec.name
     return {
         f"{name}.h": render_template("header.h.j2", **context).encode(),
         f"{name}_internal.h": render_template("internal.h.j2", **context).encode(),
-        f"{name}.c": render_template(controller, **context).encode(),
+        f"{name}.c": render_template("controller.c.j2", **context).encode(),
         f"{name}_data.c": render_template("data.c.j2", **context).encode(),
         f"{name}.empc": dumps(tree),
     }

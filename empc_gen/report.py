@@ -219,9 +219,10 @@ class Formats:
     cordic_iterations: int
     cordic_inverse_gain: int
     cordic_mass: int
-    estimator_step: int | None = None
+    estimator_step: int | None = None    # with [disturbance] or a measurement delay
     estimator_l1: int | None = None
     estimator_l2: int | None = None
+    delay_half_step: int | None = None   # with a measurement delay
 
 
 @dataclass(frozen=True)
@@ -308,6 +309,8 @@ class BoundTerms:
     lipschitz: tuple[float, ...]
     law_evaluation: tuple[float, ...]
     lam1_m: float
+    delay_position_m: float | None = None    # the delay prediction's rounding, if any
+    delay_velocity_mps: float | None = None
 
 
 @dataclass(frozen=True)

@@ -188,9 +188,9 @@ class Codegen:
         Budget: ``empc-gen build --target`` (a Cortex-M target) fails when the worst case
         of ``<name>_step`` over the tree's longest walks takes more instructions.
     measurement_delay_ticks : int
-        How many ticks old the measurement ``<name>_step`` receives is (0..10; floating
-        point builds): the step predicts it forward over that delay with the commands it
-        sent since (and the disturbance estimate), and forms theta at the prediction.
+        How many ticks old the measurement ``<name>_step`` receives is (0..10): the step
+        predicts it forward over that delay with the commands it sent since (and the
+        disturbance estimate), and forms theta at the prediction.
     """
 
     real: RealType
@@ -448,9 +448,6 @@ def _codegen(ct: _Table) -> Codegen:
                         maximum=MAX_DELAY_TICKS, why_max="the step keeps one command per tick "
                         "of delay in its state")
              if "measurement_delay_ticks" in ct.data else 0)
-    if delay and real == "fixed":
-        raise ct.fail("measurement_delay_ticks", f"the delay compensation is generated for "
-                      f"float32 and float64 builds only, got {delay!r} with real = \"fixed\"")
     codegen = Codegen(real=RealType(real),
                       rate_hz=ct.number("rate_hz", positive=True, maximum=10_000.0,
                                         why="an outer loop, not a motor loop"),

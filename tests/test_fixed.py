@@ -281,3 +281,53 @@ def test_fixed_build_is_reproducible(tmp_path: Path) -> None:
                                                              "PYTHONHASHSEED": seed})
         outputs.append({p.name: p.read_bytes() for p in sorted(out.iterdir())})
     assert outputs[0] == outputs[1]
+
+
+@pytest.mark.parametrize("flags", [[], NARROW], ids=["wide", "narrow"])
+def test_delay_prediction_within_its_derived_bound(tmp_path: Path, flags: list[str]) -> None:
+    """measurement_delay_ticks = 10 (the most) in fixed point, with [disturbance], under
+    UBSan: over step sequences the C's first move is the float64 law's at the exactly
+    predicted theta (`estimator.step_theta` from the C's own command history, inputs and
+    estimate) within step_first_move_mps2, whose delay terms are part of it; inputs past
+    the prediction's range are refused as ERR_DOMAIN, not wrapped."""
+    import tomllib
+
+    from empc_gen.estimator import since_measurement, step_theta
+    from empc_gen.spec import parse_spec
+
+    data = tomllib.loads((REPO / "examples" / "paper_offset_free.toml").read_text())
+    data["codegen"].update(real="fixed", outputs="first_move", measurement_delay_ticks=10)
+    spec = parse_spec(data, "delay")
+    tree = build_tree(solved(spec), spec)
+    out = write_directory(render_files(tree, spec), tmp_path / "ctl")
+    ctl = load(out, extra_cflags=[*flags, "-fsanitize=undefined", "-fno-sanitize-recover=all"])
+    assert ctl.report.fixed is not None and ctl.api_q is not None
+    bound = ctl.report.fixed.error_bound
+    terms = getattr(bound, "narrow" if flags else "wide")
+    assert terms.terms.delay_position_m and terms.terms.delay_velocity_mps
+    q = ctl.api_q.theta
+    rng = np.random.default_rng(5)
+    worst, statuses = 0.0, set()
+    for sequence in range(12):
+        ctl.init()
+        p, v = rng.uniform(-300, 300, 2), rng.uniform(-8, 8, 2)
+        for k in range(60):
+            v = v + rng.normal(0, 0.3, 2)
+            p = p + 0.02 * v
+            reference = np.repeat(p, 4) + np.tile(np.arange(4), 2) * 2.0 + rng.normal(0, 1, 8)
+            velocity = v if sequence != 11 or k != 30 else np.array([1e4, 0.0])
+            before = ctl.state()
+            command = ctl.step(p, velocity, float(rng.uniform(-3, 3)), reference)
+            statuses.add(command.status)
+            if command.status:
+                continue
+            after = ctl.state()
+            seen = [to_fixed(x, q) * 2.0**-q for x in (p, velocity, reference)]
+            theta = step_theta(spec, seen[0], seen[1], seen[2],
+                               since_measurement(before.earlier, before.command),
+                               np.clip(after.disturbance, -2.5, 2.5))
+            status, law = tree.first_move(theta)
+            assert status == 0
+            worst = max(worst, float(np.abs(command.accel - law).max()))
+    assert worst <= terms.step_first_move_mps2
+    assert statuses == {0, -2}   # the far velocity: the prediction's range refused

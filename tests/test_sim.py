@@ -576,20 +576,22 @@ def test_offset_free_fixed_point_flight_with_its_estimator(tmp_path: Path) -> No
 
 
 @pytest.mark.slow
-def test_a_declared_measurement_delay_is_compensated(tmp_path: Path) -> None:
+@pytest.mark.parametrize("real", ["float32", "fixed"])
+def test_a_declared_measurement_delay_is_compensated(tmp_path: Path, real: str) -> None:
     """One tick of latency: ~v dt of error uncompensated, mm with the spec declaring it.
 
     The C's theta (its forward prediction from its own command history) is checked
-    against the law every tick by `fly`, and its estimate against the Python twin's.
+    against the law every tick by `fly` (fixed point: within the derived bound, the
+    prediction's rounding included), and its estimate against the Python twin's.
     """
     late = CALM_WIND | {"latency_ticks": 1}
     (tmp_path / "plain").mkdir()
-    spec, scenario, _, tree, controller = _offset_free(tmp_path / "plain", "float32", late)
+    spec, scenario, _, tree, controller = _offset_free(tmp_path / "plain", real, late)
     blind = metrics(fly(spec, scenario, controller, tree), spec, scenario)
     import tomllib
 
     data = tomllib.loads(OFFSET_FREE_TOML.read_text())
-    data["codegen"]["measurement_delay_ticks"] = 1
+    data["codegen"].update(measurement_delay_ticks=1, real=real)
     data["scenario"].update(late)
     path = tmp_path / "delay.toml"
     path.write_text(dump_toml(data))
@@ -609,9 +611,8 @@ def test_measurement_delay_field_is_validated() -> None:
     data["codegen"]["measurement_delay_ticks"] = 11
     with pytest.raises(SpecError, match="measurement_delay_ticks: must be <= 10"):
         parse_spec(data, "x.toml")
-    data["codegen"].update(measurement_delay_ticks=1, real="fixed")
-    with pytest.raises(SpecError, match=r"measurement_delay_ticks: .*float32 and float64"):
-        parse_spec(data, "x.toml")
+    data["codegen"].update(measurement_delay_ticks=1, real="fixed")  # every real type
+    assert parse_spec(data, "x.toml").codegen.measurement_delay_ticks == 1
 
 
 def test_a_reference_the_bounds_cannot_follow_is_named() -> None:

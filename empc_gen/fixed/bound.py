@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from empc_gen import estimator
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
 from empc_gen.fixed.formats import API_Q, ulp
@@ -125,7 +126,8 @@ def variant_bounds(tree: SearchTree, spec: Spec, coords: Coordinates, ranges: Ra
     1/2 ulp, or 1/2 ulp per term narrow), rho's error times the gain, the wrong leaf; the
     clamp and the conversions to the API's formats; step's lam1 = x + (T/n) v (1/2 ulp
     plus the quantisation of T/n times the largest velocity, an input error times the
-    law's largest gain on lam1).
+    law's largest gain on lam1); with a measurement delay, the prediction's error in the
+    position (lam0 and lam1) and the velocity (lam1, times T/n), `delay_errors`.
     """
     K = np.array(lay.laws)[:, :, :-1]
     n_out = K.shape[1]
@@ -152,7 +154,9 @@ def variant_bounds(tree: SearchTree, spec: Spec, coords: Coordinates, ranges: Ra
                 bound[i] += 0.5 * ulp(fmt.z)
         # <name>_step: lam1 = x + (T/n) v rounded; |v| <= 2 box / (T/n) once accepted.
         e_lam1 = 0.5 * ulp(coords.q_theta) + float(quantised.dg) * 2.0 * coords.box / gain
-        step = bound + _lam1_gain(tree, spec, coords.anchor, n_out) * e_lam1
+        e_p, e_v = delay_errors(spec, coords.q_theta)
+        lam0_gain, lam1_gain = _state_gains(tree, spec, coords.anchor, n_out)
+        step = bound + lam0_gain * e_p + lam1_gain * (e_lam1 + e_p + gain * e_v)
         bounds[variant] = VariantBound(
             solve_out=tuple(bound.tolist()),
             solve_z_m=float(max((bound[i] for i in z_rows), default=0.0)),
@@ -163,19 +167,52 @@ def variant_bounds(tree: SearchTree, spec: Spec, coords: Coordinates, ranges: Ra
                              plane_test=tuple(eps.tolist()),
                              wrong_leaf=tuple(wrong_leaf.tolist()),
                              lipschitz=tuple(walk.lipschitz.tolist()),
-                             law_evaluation=tuple(law_eval.tolist()), lam1_m=float(e_lam1)))
+                             law_evaluation=tuple(law_eval.tolist()), lam1_m=float(e_lam1),
+                             delay_position_m=e_p if spec.codegen.measurement_delay_ticks
+                             else None,
+                             delay_velocity_mps=e_v if spec.codegen.measurement_delay_ticks
+                             else None))
     return bounds
 
 
-def _lam1_gain(tree: SearchTree, spec: Spec, anchor: np.ndarray, n_out: int) -> FloatArray:
-    """Largest |d out / d lam1| over the laws (lam1: the known point the step computes)."""
+def delay_errors(spec: Spec, q_theta: int) -> tuple[float, float]:
+    """Return the delay prediction's rounding in the position (m) and the velocity (m/s).
+
+    Over k ticks each tick rounds ``v += R(dt a)`` (1/2 ulp) and ``p += R(dt (v +
+    R(dt/2 a)))`` (1/2 ulp, plus dt times the inner 1/2 ulp and the velocity's error so
+    far); a = the command sent (converted from Q16, exact when q_theta >= 16, else 1/2
+    ulp) + d^ (exact). dt and dt / 2 are exact. So e_v = k (dt e_a + ulp/2) and e_p = dt
+    (dt e_a + ulp/2) k (k - 1) / 2 + k (dt (dt e_a / 2 + ulp/2) + ulp/2); (0, 0) without
+    a delay.
+    """
+    k = spec.codegen.measurement_delay_ticks
+    half = 0.5 * 2.0**-q_theta
+    dt = estimator.step_s(spec)
+    e_a = 0.0 if q_theta >= API_Q else half
+    per_tick_v = dt * e_a + half
+    e_v = k * per_tick_v
+    e_p = dt * per_tick_v * k * (k - 1) / 2 + k * (dt * (0.5 * dt * e_a + half) + half)
+    return e_p, e_v
+
+
+def _state_gains(tree: SearchTree, spec: Spec, anchor: np.ndarray,
+                 n_out: int) -> tuple[FloatArray, FloatArray]:
+    """Largest |d out / d lam0| and |d out / d lam1| over the laws (the points the step forms).
+
+    lam0 is each axis's anchor (its own anchor, a position), lam1 the known point
+    relative to it; the disturbance entries (their own anchors too) are neither.
+    """
     n_ref_all = N_AXES * (spec.mpc.reference_degree + 1)
-    out = np.zeros(n_out)
+    n_positions = N_AXES * (spec.mpc.reference_degree + 1 + 2)
+    lam0, lam1 = np.zeros(n_out), np.zeros(n_out)
     for block in tree.blocks:
         table = tree.tables[block.table]
         for j, t in enumerate(block.theta_index):
-            if t >= n_ref_all and anchor[t] != t:
-                gains = np.abs(table.laws[:, :, :-1] @ block.to_reduced[:, j]
-                               + block.lift[:, j])
-                out = np.maximum(out, gains.max(axis=0))
-    return out
+            if not n_ref_all <= t < n_positions:
+                continue
+            gains = np.abs(table.laws[:, :, :-1] @ block.to_reduced[:, j] + block.lift[:, j])
+            if anchor[t] == t:
+                lam0 = np.maximum(lam0, gains.max(axis=0))
+            else:
+                lam1 = np.maximum(lam1, gains.max(axis=0))
+    return lam0, lam1

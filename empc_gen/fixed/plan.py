@@ -75,7 +75,12 @@ from empc_gen.errors import BuildError
 from empc_gen.fixed.attitude import attitude_bound, cordic_constants
 from empc_gen.fixed.bound import rounding, variant_bounds, walk_errors
 from empc_gen.fixed.formats import API_Q, INT32_MAX, quantise
-from empc_gen.fixed.observer import EstimatorTables, estimator_constants
+from empc_gen.fixed.observer import (
+    EstimatorTables,
+    StepTables,
+    estimator_constants,
+    step_constants,
+)
 from empc_gen.fixed.tables import (
     accel_max,
     check_shifts,
@@ -146,6 +151,7 @@ class FixedTables:
     two_pi_q28: int
     inv_two_pi_q33: int
     estimator: EstimatorTables | None
+    step: StepTables | None
 
 
 @dataclass(frozen=True)
@@ -217,6 +223,7 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
     bounds = variant_bounds(tree, spec, coords, ranges, lay, fmt, quantised, round_off, walk)
     accel = accel_max(tree)
     observer = estimator_constants(spec, coords.q_theta)
+    stepping = step_constants(spec)
     cordic = cordic_constants(spec, accel)
     attitude = attitude_bound(cordic, spec, accel)
     worst_accel = max(v.step_first_move_mps2 for v in bounds.values())
@@ -225,7 +232,7 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
                 out=fmt.out, map_reduce=fmt.R, map_lift=fmt.L, plane_a=fmt.a, plane_b=fmt.b,
                 law_K=fmt.K, law_k=fmt.k, domain_D=fmt.D, domain_d=fmt.d,
                 velocity_gain=fmt.g, api=API_Q, **cordic["q"],
-                **(observer["q"] if observer else {}))
+                **(stepping[0] if stepping else {}), **(observer["q"] if observer else {}))
     tables = FixedTables(
         map_reduce=tuple(r for r, _ in quantised.reduce),
         map_lift=tuple(m for m, _ in quantised.lift),
@@ -240,7 +247,8 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
         theta_ub=quantise(tree.theta_ub, q_theta)[0],
         velocity_max=min(INT32_MAX, math.floor(2.0 * box / gain * 2.0**q_theta)),
         **cordic["tables"],
-        estimator=EstimatorTables(**observer["tables"]) if observer else None)
+        estimator=EstimatorTables(**observer["tables"]) if observer else None,
+        step=stepping[1] if stepping else None)
     report = FixedReport(
         api_q=ApiFormats(theta=q_theta, position=q_theta, velocity=q_theta,
                          reference=q_theta, z=fmt.z, yaw=API_Q, accel=API_Q, roll=API_Q,
