@@ -27,11 +27,18 @@ demo: $(STAMP)
 deps:
 	bash tools/deps.sh
 
+# pytest-xdist: one worker per core, at most 4 (each worker solves the specs it needs).
+# Bytecode is cached even where the environment turns it off (PYTHONDONTWRITEBYTECODE):
+# every worker and every `python -m empc_gen` a test starts would compile the package anew.
+TEST_WORKERS ?= auto
+PYTEST := env -u PYTHONDONTWRITEBYTECODE $(BIN)/python -m pytest -q -n $(TEST_WORKERS) \
+	--maxprocesses 4
+
 test: $(STAMP) deps
-	$(BIN)/python -m pytest -q
+	$(PYTEST)
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(PYTEST) -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check empc_gen tests bench

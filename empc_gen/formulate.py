@@ -18,6 +18,7 @@ that depends on theta only.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -148,12 +149,18 @@ def known_points(position: float, velocity: float, degree: int, horizon_s: float
     -------
     ndarray, shape (2,)
     """
+    # Forward substitution on the lower triangular 2 x 2 system keeps lam0 = x0 exact.
+    return np.asarray(solve_triangular(_known_system(degree, horizon_s), [position, velocity],
+                                       lower=True, check_finite=False))
+
+
+@functools.cache
+def _known_system(degree: int, horizon_s: float) -> FloatArray:
+    """Return ``([tau(0); tau_v(0)] V)[:, :2]``, the system of eq. 30 (once per degree, T)."""
     V = bezier.weight_matrix(degree)
     rows = np.vstack([bezier.monomial_row(0.0, horizon_s, degree, 0),
                       bezier.monomial_row(0.0, horizon_s, degree, 1)])
-    # Forward substitution on the lower triangular 2 x 2 system keeps lam0 = x0 exact.
-    return np.asarray(solve_triangular((rows @ V)[:, :N_KNOWN], [position, velocity], lower=True,
-                                       check_finite=False))
+    return _frozen((rows @ V)[:, :N_KNOWN])
 
 
 def theta_from(state: FloatArray, reference_points: FloatArray, spec: Spec,

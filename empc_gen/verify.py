@@ -13,6 +13,7 @@ and no sampled point may lie inside two regions. `empc_gen.sweep` uses the same 
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import daqp
@@ -37,11 +38,13 @@ class KKTPolish:
     A QP solver's answer is accurate to its tolerances (an interior point's, or an
     active-set method's that stops on a working set within 1e-6 of feasibility); to
     compare at 1e-8 relative it is polished: the k rows with the largest
-    multiplier-to-slack ratio (k = 0, 1, ...) define equality-constrained QPs, solved by
-    their KKT systems (least squares, so dependent active rows are fine). A polished
-    point counts only with a certificate (primal feasible, the active rows at equality,
-    its gradient a non-negative combination of them, all to round-off), and of several
-    the least objective wins (the optimum is unique).
+    multiplier-to-slack ratio define an equality-constrained QP, solved by its KKT
+    system (least squares, so dependent active rows are fine), and the point counts only
+    with a certificate (primal feasible, the active rows at equality, its gradient a
+    non-negative combination of them, all to round-off). H is positive definite, so a
+    certified point is the unique optimum to round-off and the first one is returned.
+    The first k tried is the solver's own active set (the rows whose multiplier exceeds
+    their slack), then its neighbours k - 1, k + 1, k - 2, ... up to every row.
     """
 
     def __init__(self, mpqp: MPQP) -> None:
@@ -52,19 +55,22 @@ class KKTPolish:
         slack = self.mpqp.b + self.mpqp.B @ theta - self.mpqp.A @ z
         ratio = dual / np.maximum(slack, 1e-300)
         order = [int(i) for i in np.argsort(-ratio)]  # most surely active first
-        candidates = [sorted(order[:count]) for count in range(len(order) + 1)]
-        best = self._best(theta, candidates)
+        solver_count = int(np.sum(ratio > 1.0))
+        counts = sorted(range(len(order) + 1), key=lambda count: (abs(count - solver_count),
+                                                                  count))
+        best = self._first(theta, (sorted(order[:count]) for count in counts))
         if best is None:  # prefixes failed: every subset of the rows not clearly inactive
             unclear = [i for i in order if ratio[i] > 1e-8][:12]
-            best = self._best(theta, [sorted(c) for size in range(1, len(unclear) + 1)
-                                      for c in itertools.combinations(unclear, size)])
+            best = self._first(theta, (sorted(c) for size in range(1, len(unclear) + 1)
+                                       for c in itertools.combinations(unclear, size)))
         return best
 
-    def _best(self, theta: FloatArray, candidates: list[list[int]]) -> FloatArray | None:
-        certified = [z for z in (self._certified(theta, c) for c in candidates) if z is not None]
-        if not certified:
-            return None
-        return min(certified, key=lambda z: self.mpqp.objective(z, theta))
+    def _first(self, theta: FloatArray, candidates: Iterable[list[int]]) -> FloatArray | None:
+        for active in candidates:
+            z = self._certified(theta, active)
+            if z is not None:
+                return z
+        return None
 
     def _certified(self, theta: FloatArray, active: list[int]) -> FloatArray | None:
         p = self.mpqp

@@ -1,5 +1,6 @@
-"""Shared fixtures: the paper's spec, two specs that differ from it in every respect, and
-one solve per distinct mpQP for the whole session (`solved`)."""
+"""Shared fixtures: the paper's spec, two specs that differ from it in every respect, one
+solve per distinct mpQP for the whole session (`solved`), and the offset-free example
+built for a flight (`offset_free`)."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import copy
 import dataclasses
 import hashlib
 import importlib.util
+import re
+import subprocess
 import sys
 import tomllib
 from pathlib import Path
@@ -53,6 +56,18 @@ def variant(codegen: dict[str, Any] | None = None, name: str = "empc", **mpc: An
     return parse_spec(data, source="variant")
 
 
+SLOW = pytest.mark.slow
+
+
+def case(*values: Any, fast: bool, id: str | None = None) -> Any:
+    """A parametrize case (one value per name); one not ``fast`` is marked slow.
+
+    The fast cases take the paper's spec through each check; the slow ones extend it
+    to the variant specs, the other real types and targets (`make test` runs them all).
+    """
+    return pytest.param(*values, marks=() if fast else SLOW, id=id)
+
+
 # Other degrees, horizons, check points, weights and asymmetric bounds.
 VARIANT_SPECS = {
     "n5_m2": dict(horizon_s=1.5, degree=5, reference_degree=2, check_points=7,
@@ -69,7 +84,7 @@ def paper_spec() -> Spec:
     return parse_spec(paper_dict(), source=str(PAPER_TOML))
 
 
-@pytest.fixture(params=["paper", *VARIANT_SPECS])
+@pytest.fixture(params=[case(name, fast=name == "paper") for name in ["paper", *VARIANT_SPECS]])
 def any_spec(request: pytest.FixtureRequest) -> Spec:
     if request.param == "paper":
         return parse_spec(paper_dict(), source="paper")
@@ -113,6 +128,14 @@ def daqp_solve(mpqp: MPQP, theta: np.ndarray) -> np.ndarray:
     return np.asarray(x)
 
 
+def assert_covered(solution: Solution) -> None:
+    """Every block problem's domain is covered: the exact LP set difference is empty."""
+    from empc_gen.coverage import uncovered_points
+
+    for sol in solution.solutions:
+        assert uncovered_points(sol.problem, sol.regions, sol.tol) == []
+
+
 _SOLUTIONS: dict[bytes, Solution] = {}
 
 
@@ -133,3 +156,47 @@ def solved(spec: Spec) -> Solution:
     if digest not in _SOLUTIONS:
         _SOLUTIONS[digest] = solve(mpqp)
     return _SOLUTIONS[digest]
+
+
+OFFSET_FREE_TOML = PAPER_TOML.parent / "paper_offset_free.toml"
+CALM_WIND = {"drag_coefficient": 0.2, "wind_mps": [-4.0, 0.0]}
+
+
+def offset_free(tmp_path: Path, real: str, fields: dict[str, object]) -> tuple[Any, ...]:
+    """Build the offset-free example for a real type with scenario fields changed.
+
+    Returns (spec, scenario, solution, tree, the compiled controller).
+    """
+    from empc_gen.build import load
+    from empc_gen.emit import render_files
+    from empc_gen.outdir import write_directory
+    from empc_gen.sim.scenario import load_scenario
+    from empc_gen.spec import load_spec
+    from empc_gen.tree import build_tree
+
+    data = tomllib.loads(OFFSET_FREE_TOML.read_text())
+    data["codegen"]["real"] = real
+    data["scenario"].update(fields)
+    path = tmp_path / f"offset_free_{real}.toml"
+    path.write_text(dump_toml(data))
+    spec, scenario = load_spec(path), load_scenario(path)
+    solution = solved(spec)
+    tree = build_tree(solution, spec)
+    out = write_directory(render_files(tree, spec), tmp_path / f"c_{real}")
+    return spec, scenario, solution, tree, load(out)
+
+
+def member_sizes(directory: Path, name: str = "empc") -> dict[str, int]:
+    """Return sizeof of every member of <name>_tables_t, as the host C compiler lays it out."""
+    internal = (directory / f"{name}_internal.h").read_text()
+    body = internal[internal.index("typedef struct {"):internal.index(f"}} {name}_tables_t;")]
+    members = re.findall(r"\b(\w+)\[[^;]*;", re.sub(r"/\*.*?\*/", "", body, flags=re.S))
+    program = directory / "sizes.c"
+    program.write_text(f'#include <stdio.h>\n#include "{name}_internal.h"\nint main(void) {{\n'
+                       + "".join(f'    printf("{m} %zu\\n", sizeof {name}_tables.{m});\n'
+                                 for m in members) + "    return 0;\n}\n")
+    exe = directory / "sizes"
+    subprocess.run(["cc", "-std=c99", "-I", str(directory), str(program),
+                    str(directory / f"{name}_data.c"), "-o", str(exe)], check=True)
+    out = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout
+    return {member: int(size) for member, size in (line.split() for line in out.splitlines())}

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO, VARIANT_SPECS, daqp_solve, solved, variant
+from conftest import REPO, VARIANT_SPECS, case, daqp_solve, solved, variant
 from empc_gen.bezier import bernstein_gram
 from empc_gen.build import load
 from empc_gen.emit import render_files
@@ -32,8 +32,9 @@ def make(tmp_path: Path, spec: Spec) -> tuple[Solution, SearchTree, Path]:
     return solution, tree, write_directory(render_files(tree, spec), tmp_path / spec.name)
 
 
-@pytest.fixture(scope="module", params=[(s, r) for s in SPECS for r in ("float64", "float32")],
-                ids=lambda p: f"{p[0]}-{p[1]}")
+@pytest.fixture(scope="module", params=[case((s, r), fast=(s, r) == ("paper", "float32"),
+                                              id=f"{s}-{r}")
+                                         for s in SPECS for r in ("float64", "float32")])
 def compiled(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
     name, real = request.param
     spec = variant(codegen={"real": real}, **SPECS[name])
@@ -154,6 +155,7 @@ def run_harness(ctl_dir: Path, name: str, lines: list[str], tmp_path: Path,
     return [[float(x) for x in line.split()] for line in proc.stdout.splitlines()]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("real", ["float64", "float32"])
 def test_under_address_and_undefined_sanitizers(tmp_path: Path, real: str) -> None:
     spec = variant(codegen={"real": real})

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import PAPER_TOML, REPO, dump_toml, paper_dict
+from conftest import PAPER_TOML, REPO, case, dump_toml, paper_dict
 from empc_gen.cli import main
 
 
@@ -52,6 +52,7 @@ def test_missing_spec_file_exit_2(capsys: pytest.CaptureFixture[str], tmp_path: 
     assert "not found" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_console_script_is_installed() -> None:
     exe = Path(sys.executable).with_name("empc-gen")
     proc = subprocess.run([str(exe), "info", str(REPO / "examples" / "paper.toml")],
@@ -142,6 +143,7 @@ def test_build_for_a_target_records_flags_sizes_and_instructions(tmp_path: Path)
 
 
 @ARM
+@pytest.mark.slow
 def test_fixed_build_for_cortex_m0plus_needs_no_float_data_or_bss(tmp_path: Path) -> None:
     out = tmp_path / "m0"
     assert main(["build", str(REPO / "examples" / "paper_fixed.toml"), "-o", str(out),
@@ -159,26 +161,29 @@ def test_fixed_build_for_cortex_m0plus_needs_no_float_data_or_bss(tmp_path: Path
 @pytest.mark.parametrize(("budget", "target", "words"), [
     # Above the tables' lower bound (3,256 bytes: laws and 3 per inner node), below the
     # flash (7,920): refused after the compile, by the measured size.
-    ({"max_flash_bytes": 6000}, "cortex-m4f", ["max_flash_bytes = 6000 exceeded", "cortex-m4f",
-                                               "rodata"]),
+    case({"max_flash_bytes": 6000}, "cortex-m4f", ["max_flash_bytes = 6000 exceeded",
+                                                   "cortex-m4f", "rodata"],
+         fast=False, id="flash-cortex-m4f"),
     # Below the laws alone: refused before the tree grows, whatever the target.
-    ({"max_flash_bytes": 1000}, "host", ["max_flash_bytes = 1000 exceeded by the search "
-                                         "tables alone", "43 laws"]),
-    ({"max_instructions": 100}, "cortex-m0plus", ["max_instructions = 100 exceeded",
-                                                  "cortex-m0plus"]),
-    ({"max_instructions": 100}, "host", ["max_instructions needs", "Cortex-M target"]),
+    case({"max_flash_bytes": 1000}, "host", ["max_flash_bytes = 1000 exceeded by the search "
+                                             "tables alone", "43 laws"],
+         fast=True, id="flash-host"),
+    case({"max_instructions": 100}, "cortex-m0plus", ["max_instructions = 100 exceeded",
+                                                      "cortex-m0plus"],
+         fast=False, id="instructions-cortex-m0plus"),
+    case({"max_instructions": 100}, "host", ["max_instructions needs", "Cortex-M target"],
+         fast=True, id="instructions-host"),
 ])
 def test_exceeded_budget_is_one_line_and_writes_nothing(
-        tmp_path: Path, budget: dict, target: str, words: list[str]) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], budget: dict, target: str,
+        words: list[str]) -> None:
     data = paper_dict()
     data["codegen"].update(budget)
     spec = tmp_path / "budget.toml"
     spec.write_text(dump_toml(data))
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "empc_gen", "build", str(spec), "-o",
-                           str(out), "--target", target], capture_output=True, text=True)
-    assert proc.returncode == 2
-    message = proc.stderr.strip().splitlines()[-1]
+    assert main(["build", str(spec), "-o", str(out), "--target", target]) == 2
+    message = capsys.readouterr().err.strip().splitlines()[-1]
     assert message.startswith(f"empc-gen: error: {spec}: [codegen]")
     for word in words:
         assert word in message

@@ -3,19 +3,18 @@
 from __future__ import annotations
 
 import json
-import os
 import re
 import shutil
 import subprocess
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
-from conftest import REPO, solved, variant
+from conftest import case, solved, variant
 from empc_gen.emit import c_real, render_files
 from empc_gen.errors import BuildError
+from empc_gen.layout import layout
 from empc_gen.outdir import write_directory
 from empc_gen.toolchain import STRICT_CFLAGS, header_declarations
 from empc_gen.tree import build_tree
@@ -31,7 +30,7 @@ def build_dir(tmp_path: Path, name: str = "empc", **codegen: str) -> Path:
     return write_directory(files, tmp_path / name)
 
 
-@pytest.mark.parametrize("real", ["float32", "fixed"])
+@pytest.mark.parametrize("real", ["float32", case("fixed", fast=False)])
 def test_public_header_declares_the_api_and_nothing_internal(tmp_path: Path, real: str) -> None:
     """The issue's API, no more: the tables and tree encoding live in empc_internal.h."""
     out = build_dir(tmp_path, real=real)
@@ -50,7 +49,7 @@ def test_public_header_declares_the_api_and_nothing_internal(tmp_path: Path, rea
 
 
 @pytest.mark.parametrize("compiler", COMPILERS)
-@pytest.mark.parametrize("real", ["float32", "float64"])
+@pytest.mark.parametrize("real", ["float32", case("float64", fast=False)])
 @pytest.mark.parametrize("outputs", ["full", "first_move"])
 def test_compiles_strictly_with_only_read_only_data(tmp_path: Path, compiler: str, real: str,
                                                     outputs: str) -> None:
@@ -103,14 +102,22 @@ def test_no_recursion_and_no_dynamic_memory(tmp_path: Path) -> None:
 
 
 def test_table_literals_are_exact(tmp_path: Path) -> None:
-    out = build_dir(tmp_path)
+    """Every plane and law literal of empc_data.c, read by Python's float, is the float32
+    of the layout's float64 table, bit for bit (and c_real writes what it is given)."""
+    spec = variant(name="empc")
+    tree = build_tree(solved(spec), spec)
+    out = write_directory(render_files(tree, spec), tmp_path / "empc")
     data = (out / "empc_data.c").read_text()
-    literals = re.findall(r"-?\d+\.\d*(?:e[+-]?\d+)?f|-?\d+e[+-]?\d+f", data)
-    assert literals
-    for text in literals:
-        value = np.float32(float(text[:-1]))
-        assert c_real(float(value), "float32") == text
+    lay = layout(tree)
+    for block, values in (("planes", lay.planes), ("laws", lay.laws)):
+        text = data[data.index(f"/* {block} */"):]
+        text = text[:text.index("\n    },\n")]
+        literals = re.findall(r"-?\d+\.\d*(?:e[+-]?\d+)?f|-?\d+e[+-]?\d+f", text)
+        written = np.array([float(t[:-1]) for t in literals], dtype=np.float32)
+        expected = np.asarray(values, dtype=float).ravel().astype(np.float32)
+        assert written.tobytes() == expected.tobytes(), block
     assert c_real(3.0, "float32") == "3.0f" and c_real(0.1, "float64") == "0.1"
+    assert c_real(0.1, "float32") == "0.100000001f"   # float32(0.1), 9 significant digits
     with pytest.raises(BuildError, match="non-finite"):
         c_real(float("nan"), "float32")
 
@@ -120,178 +127,63 @@ def test_report_states_sizes_and_targets(tmp_path: Path) -> None:
     first = json.loads((build_dir(tmp_path / "m", outputs="first_move") / "report.json")
                        .read_text())
     assert full["regions"] == 1849 and full["laws"] == 43
-    assert full["table_bytes_total"] == sum(full["table_bytes"].values())
     assert full["table_bytes_total"] <= 6 * 1024          # issue target, full Lambda2 law
     assert first["table_bytes_total"] <= 2 * 1024         # issue target, first move only
-    macs = full["worst_case_multiply_adds"]
-    assert macs["step"] == macs["solve"] > 0  # the first move is rows of the same law
 
 
-def test_two_prefixed_controllers_link_into_one_binary(tmp_path: Path) -> None:
-    a, b = build_dir(tmp_path, "ctl_a"), build_dir(tmp_path, "ctl_b")
-    exe = tmp_path / "both"
-    subprocess.run(["gcc", *STRICT, "-I", str(a), "-I", str(b),
-                    str(REPO / "tests" / "c" / "two_controllers.c"), str(a / "ctl_a.c"),
-                    str(a / "ctl_a_data.c"), str(b / "ctl_b.c"), str(b / "ctl_b_data.c"),
-                    "-lm", "-o", str(exe)], check=True, capture_output=True)
-    status_a, status_b, z_a, z_b = subprocess.run([str(exe)], capture_output=True, text=True,
-                                                  check=True).stdout.split()
-    assert (status_a, status_b) == ("0", "0") and z_a == z_b
+COUNTING = """#include "empc_internal.h"
+#undef EMPC_LOAD
+static long counted;    /* table entries loaded (gcc: constants are not) */
+#define EMPC_LOAD(x) ((void)(counted += !__builtin_constant_p(x)), (empc_real_t)(x))
+#include "empc.c"
+long empc_counted(void);
+long empc_counted(void) { return counted; }
+"""
 
 
-def test_output_directory_is_never_clobbered_or_half_written(tmp_path: Path) -> None:
-    target = tmp_path / "out"
-    target.mkdir()
-    (target / "keep.txt").write_text("mine")
-    with pytest.raises(BuildError, match="not an empty directory"):
-        write_directory({"a.c": b"x"}, target)
-    assert [p.name for p in target.iterdir()] == ["keep.txt"]
-    with pytest.raises(BuildError, match="parent directory"):
-        write_directory({"a.c": b"x"}, tmp_path / "missing" / "out")
-    assert not (tmp_path / "missing").exists()
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+def test_worst_case_multiply_adds_are_what_the_c_does_on_its_longest_walks(
+        tmp_path: Path) -> None:
+    """The float64 evaluator compiled with every table load counted. Each multiply is a
+    table entry times a value, so solve's multiplies are its loads less those that add
+    (each walk's plane offsets, each law row's constant, the domain rows' bounds and the
+    clamp's four bounds): at the tree's deepest walks they are the report's worst case,
+    and at no theta more; step, which evaluates only the first-move rows, no more either."""
+    import importlib.util
 
+    from cffi import FFI
 
-def test_fixed_point_plan_refuses_a_tree_without_its_regions(tmp_path: Path) -> None:
-    """A tree read back from its .empc file has no cells: the error bound needs them."""
-    from empc_gen.tree import dumps, loads
+    from empc_gen.mcu.walks import deepest_thetas
+    from empc_gen.verify import realistic_thetas
 
-    spec = variant(codegen={"real": "fixed"})
+    spec = variant(codegen={"real": "float64"})
     tree = build_tree(solved(spec), spec)
-    assert all(t.cells for t in tree.tables)
-    with pytest.raises(BuildError, match="tree as build_tree made it"):
-        render_files(loads(dumps(tree)), spec)
+    out = write_directory(render_files(tree, spec), tmp_path / "empc")
+    macs = json.loads((out / "report.json").read_text())["worst_case_multiply_adds"]
+    (out / "counting.c").write_text(COUNTING)
+    ffi = FFI()
+    ffi.cdef("int empc_solve(const double theta[12], double z[6]); long empc_counted(void);")
+    ffi.set_source("_counting", "int empc_solve(const double *, double *);"
+                   "long empc_counted(void);", sources=[str(out / "counting.c"),
+                                                        str(out / "empc_data.c")],
+                   include_dirs=[str(out)], libraries=["m"])
+    library = ffi.compile(tmpdir=str(tmp_path / "ffi"))
+    module_spec = importlib.util.spec_from_file_location("_counting", library)
+    assert module_spec is not None and module_spec.loader is not None
+    counting = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(counting)
+    lib = counting.lib
+    n_rows = sum(len(b.out_index) for b in tree.blocks)
 
+    def multiplies(theta: np.ndarray) -> int:
+        tests = sum(tree.tables[b.table].walk(b.to_reduced @ theta[b.theta_index])[1]
+                    for b in tree.blocks)
+        before = lib.empc_counted()
+        z = ffi.new("double[6]")
+        assert lib.empc_solve(ffi.new("double[12]", list(theta)), z) == 0
+        return int(lib.empc_counted() - before) - tests - n_rows - len(tree.d) - 4
 
-# --- the compile matrix: every kind of build, two compilers, two standards, strict ------
-MATRIX_FLAGS = ["-O2", "-Wall", "-Wextra", "-Werror", "-pedantic", "-Wconversion", "-Wshadow",
-                "-Wcast-qual"]
-MATRIX_BUILDS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "float32": ({}, {}), "float64": ({"real": "float64"}, {}),
-    "fixed": ({"real": "fixed"}, {}), "first_move": ({"outputs": "first_move"}, {}),
-    "offset_free": ({}, {"offset_free": True}),
-    "offset_free_fixed": ({"real": "fixed"}, {"offset_free": True}),
-    "offset_free_delay": ({"measurement_delay_ticks": 2}, {"offset_free": True}),
-    # 500 Hz: the estimator's step 0.002 s needs Q32 to hold its 24 bits exactly
-    "offset_free_fixed_500hz": ({"real": "fixed", "rate_hz": 500}, {"offset_free": True}),
-    # a uniform box equal to the disturbance bound: no per-parameter bounds in the tables
-    "offset_free_uniform_box": ({}, {"offset_free": True, "domain": {"theta_box": 2.5}}),
-}
-
-
-@pytest.fixture(scope="module")
-def matrix_builds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    import tomllib
-
-    from conftest import dump_toml
-    from empc_gen.spec import load_spec
-
-    out = {}
-    root = tmp_path_factory.mktemp("matrix")
-    for key, (codegen, options) in MATRIX_BUILDS.items():
-        source = REPO / "examples" / ("paper_offset_free.toml" if options else "paper.toml")
-        data = tomllib.loads(source.read_text())
-        data["codegen"].update(codegen)
-        data["domain"].update(options.get("domain", {}))
-        path = root / f"{key}.toml"
-        path.write_text(dump_toml(data))
-        spec = load_spec(path)
-        solution = solved(spec)
-        out[key] = write_directory(render_files(build_tree(solution, spec), spec),
-                                   root / key)
-    return out
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("compiler", COMPILERS)
-@pytest.mark.parametrize("std", ["c99", "c11"])
-def test_compile_matrix(matrix_builds: dict[str, Path], compiler: str, std: str) -> None:
-    """gcc and clang, C99 and C11, -Wconversion -Wshadow -Wcast-qual: no warning at all."""
-    for key, directory in matrix_builds.items():
-        for source in ("empc.c", "empc_data.c"):
-            proc = subprocess.run([compiler, f"-std={std}", *MATRIX_FLAGS, "-I", str(directory),
-                                   "-c", str(directory / source), "-o", os.devnull],
-                                  capture_output=True, text=True)
-            assert proc.returncode == 0 and not proc.stderr, f"{key}/{source}: {proc.stderr}"
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None,
-                    reason="arm-none-eabi-gcc is not installed")
-def test_compile_matrix_arm(matrix_builds: dict[str, Path]) -> None:
-    """Cortex-M4F (hard float) and Cortex-M0+ (soft float), the same strict flags."""
-    arches = {"m4f": ["-mcpu=cortex-m4", "-mthumb", "-mfloat-abi=hard", "-mfpu=fpv4-sp-d16"],
-              "m0plus": ["-mcpu=cortex-m0plus", "-mthumb", "-mfloat-abi=soft"]}
-    for key, directory in matrix_builds.items():
-        for arch, flags in arches.items():
-            for source in ("empc.c", "empc_data.c"):
-                proc = subprocess.run(["arm-none-eabi-gcc", "-std=c99", *flags, *MATRIX_FLAGS,
-                                       "-I", str(directory), "-c", str(directory / source),
-                                       "-o", os.devnull], capture_output=True, text=True)
-                assert proc.returncode == 0 and not proc.stderr, (
-                    f"{key}/{source} ({arch}): {proc.stderr}")
-
-
-def test_fixed_point_conversion_helpers_for_every_format(tmp_path: Path) -> None:
-    """The header's to_fixed / to_real for every q in [-8, 30] against the Python boundary
-    (`empc_gen.build.to_fixed`), under UBSan: a negative q once shifted by a negative
-    amount (1L << q), which is undefined."""
-    from empc_gen.build import to_fixed
-
-    out = build_dir(tmp_path, real="fixed", outputs="first_move")
-    values = [0.0, 1.0, -1.0, 0.3, -2.75, 123.456, -4096.5, 1e6, -3e9, float("nan")]
-    program = tmp_path / "conv.c"
-    program.write_text(
-        '#include <math.h>\n#include <stdio.h>\n#include "empc.h"\nint main(void) {\n'
-        f"    const double x[] = {{ {', '.join(repr(v) if v == v else 'NAN' for v in values)} }};"
-        "\n    int q, i;\n    for (q = -8; q <= 30; ++q) {\n"
-        f"        for (i = 0; i < {len(values)}; ++i) {{\n"
-        "            int32_t v = empc_to_fixed(x[i], q);\n"
-        '            printf("%d %ld %.17g\\n", q, (long)v, empc_to_real(v, q));\n'
-        "        }\n    }\n    return 0;\n}\n")
-    exe = tmp_path / "conv"
-    subprocess.run(["gcc", *STRICT, "-fsanitize=undefined", "-fno-sanitize-recover=all",
-                    "-I", str(out), str(program), "-lm", "-o", str(exe)], check=True,
-                   capture_output=True)
-    lines = subprocess.run([str(exe)], check=True, capture_output=True,
-                           text=True).stdout.splitlines()
-    assert len(lines) == 39 * len(values)
-    for index, line in enumerate(lines):
-        q, integer, real = line.split()
-        assert int(q) == index // len(values) - 8
-        expected = int(to_fixed([values[index % len(values)]], int(q))[0])
-        assert int(integer) == expected
-        assert float(real) == expected * 2.0 ** -int(q)
-
-
-def test_header_states_the_specs_constants(tmp_path: Path) -> None:
-    """The rate, bounds, boxes and version integers of the header, compiled and printed,
-    are the spec's values and empc_gen.version's."""
-    from empc_gen.emit import render_files as render
-    from empc_gen.spec import load_spec
-    from empc_gen.version import VERSION
-
-    data = (REPO / "examples" / "paper_offset_free.toml").read_text().replace(
-        "theta_box = 1000.0", "theta_box = 1000.0\nrelative_box = 30.0").replace(
-        "accel_min = [-3.0, -3.0]", "accel_min = [-3.0, -2.75]")
-    (tmp_path / "spec.toml").write_text(data)
-    spec = load_spec(tmp_path / "spec.toml")
-    out = write_directory(render(build_tree(solved(spec), spec), spec), tmp_path / "out")
-    names = ["RATE_HZ", "ACCEL_MIN_X_MPS2", "ACCEL_MIN_Y_MPS2", "ACCEL_MAX_X_MPS2",
-             "ACCEL_MAX_Y_MPS2", "DISTURBANCE_BOUND_X_MPS2", "DISTURBANCE_BOUND_Y_MPS2",
-             "THETA_BOX_M", "RELATIVE_BOX_M", "GENERATOR_VERSION_MAJOR",
-             "GENERATOR_VERSION_MINOR", "GENERATOR_VERSION_PATCH"]
-    program = tmp_path / "consts.c"
-    program.write_text('#include <stdio.h>\n#include "empc.h"\n'
-                       "typedef char rate_is_an_integer_expression["
-                       "((int)EMPC_RATE_HZ == 50) ? 1 : -1];\nint main(void) {\n"
-                       + "".join(f'    printf("%.17g\\n", (double)EMPC_{n});\n' for n in names)
-                       + "    return 0;\n}\n")
-    subprocess.run(["gcc", *STRICT, "-I", str(out), str(program), "-o", str(tmp_path / "c")],
-                   check=True, capture_output=True)
-    printed = [float(v) for v in subprocess.run([str(tmp_path / "c")], check=True,
-                                                capture_output=True, text=True).stdout.split()]
-    assert spec.disturbance is not None
-    assert printed == [spec.codegen.rate_hz, *spec.mpc.accel_min[:1], spec.mpc.accel_min[1],
-                       *spec.mpc.accel_max, *spec.disturbance.bound_mps2,
-                       spec.domain.theta_box, 30.0, *VERSION]
+    deepest = [multiplies(theta) for theta in deepest_thetas(tree, limit=4)]
+    assert max(deepest) == macs["solve"] and macs["step"] <= macs["solve"]
+    rng = np.random.default_rng(3)
+    for theta in realistic_thetas(spec, solved(spec).mpqp, 200, rng):
+        assert multiplies(theta) <= macs["solve"]

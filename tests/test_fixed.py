@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO, VARIANT_SPECS, solved, variant
+from conftest import REPO, VARIANT_SPECS, case, solved, variant
 from empc_gen.build import Controller, load, to_fixed
 from empc_gen.emit import render_files
 from empc_gen.formulate import formulate
@@ -34,7 +34,8 @@ def build(directory: Path, spec_name: str, outputs: str) -> tuple[SearchTree, Pa
     return tree, write_directory(render_files(tree, spec), directory / "ctl")
 
 
-@pytest.fixture(scope="module", params=CASES, ids=lambda c: f"{c[0]}-{c[1]}")
+@pytest.fixture(scope="module", params=[case(c, fast=c == ("paper", "first_move"),
+                                              id=f"{c[0]}-{c[1]}") for c in CASES])
 def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
     spec_name, outputs = request.param
     tree, out = build(tmp_path_factory.mktemp(f"{spec_name}_{outputs}"), spec_name, outputs)
@@ -58,7 +59,8 @@ def step_args(theta: np.ndarray, tree: SearchTree, gain: float) -> tuple:
     return position, velocity, theta[:n_ref]
 
 
-@pytest.mark.parametrize("variant_flags", [[], NARROW], ids=["wide", "narrow"])
+@pytest.mark.parametrize("variant_flags", [[], case(NARROW, fast=False, id="narrow")],
+                         ids=["wide", "narrow"])
 def test_fixed_point_within_its_derived_bound(built, variant_flags: list[str]) -> None:
     spec_name, tree, out = built
     controller = load(out, extra_cflags=variant_flags)
@@ -92,6 +94,7 @@ def test_fixed_point_within_its_derived_bound(built, variant_flags: list[str]) -
     assert worst_move > 0.0  # the comparison sees the quantisation at all
 
 
+@pytest.mark.slow
 def test_paper_bound_below_one_millimetre_per_second_squared(tmp_path: Path) -> None:
     _, out = build(tmp_path / "full", "paper", "full")
     full = json.loads((out / "report.json").read_text())["error_bound"]
@@ -103,6 +106,7 @@ def test_paper_bound_below_one_millimetre_per_second_squared(tmp_path: Path) -> 
     assert full["attitude_rad"] < 1e-4
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["wide", "narrow"])
 def test_walk_terms_cover_the_exact_worst_case(tmp_path: Path, kind: str) -> None:
     """An independent check of lipschitz |e_rho| + wrong_leaf (paper, first move).
@@ -238,6 +242,7 @@ def test_integer_only_objects(built, tmp_path: Path) -> None:
         assert [s for s in undefined if s != "U"] == ["empc_tables"]
 
 
+@pytest.mark.slow
 def test_hostile_integers_under_sanitizers(built) -> None:
     """Inputs in and around the box, and saturated ones: a defined status, no UB."""
     _, tree, out = built
@@ -270,6 +275,7 @@ def test_hostile_integers_under_sanitizers(built) -> None:
         assert seen == {0, -2}   # both the arithmetic and the refusals were exercised
 
 
+@pytest.mark.slow
 def test_fixed_build_is_reproducible(tmp_path: Path) -> None:
     """Two processes with different hash seeds write byte-identical directories."""
     spec = REPO / "examples" / "paper_fixed.toml"
@@ -283,6 +289,7 @@ def test_fixed_build_is_reproducible(tmp_path: Path) -> None:
     assert outputs[0] == outputs[1]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("flags", [[], NARROW], ids=["wide", "narrow"])
 def test_delay_prediction_within_its_derived_bound(tmp_path: Path, flags: list[str]) -> None:
     """measurement_delay_ticks = 10 (the most) in fixed point, with [disturbance], under

@@ -158,6 +158,7 @@ def test_libfuzzer_under_asan_and_ubsan(tmp_path: Path, codegen: dict[str, str])
         assert "Done 100000 runs" in proc.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("cppcheck") is None, reason="cppcheck not installed")
 @pytest.mark.parametrize("codegen", BUILDS, ids=lambda c: "-".join(c.values()))
 def test_static_analysers_find_nothing(tmp_path: Path, codegen: dict[str, str]) -> None:

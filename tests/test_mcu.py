@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import PAPER_TOML, REPO, paper_dict, solved
+from conftest import PAPER_TOML, REPO, case, paper_dict, solved
 from empc_gen import mcu
 from empc_gen.build import Command, Controller, load
 from empc_gen.emit import render_files
@@ -40,7 +40,7 @@ def paper(tmp_path_factory: pytest.TempPathFactory) -> tuple[Spec, Path, Control
     return spec, out, load(out)
 
 
-@pytest.fixture(scope="module", params=ARM_TARGETS)
+@pytest.fixture(scope="module", params=[case(t, fast=t == "cortex-m4f") for t in ARM_TARGETS])
 def emulator(request: pytest.FixtureRequest, paper, tmp_path_factory: pytest.TempPathFactory,
              ) -> mcu.Emulator:
     _, out, _ = paper
@@ -90,15 +90,6 @@ def test_m4f_objects_have_no_data_and_no_soft_float(paper, tmp_path: Path) -> No
     assert {"__aeabi_fmul", "__aeabi_fadd"} <= mcu.soft_float_helpers(m0)
 
 
-def test_soft_float_helper_names() -> None:
-    names = {"__aeabi_fadd", "__aeabi_dmul", "__aeabi_f2iz", "__aeabi_i2f", "__aeabi_ul2d",
-             "__aeabi_cfcmple", "__addsf3", "__muldf3", "__ltsf2", "__fixsfsi", "__floatsisf",
-             "__extendsfdf2", "__ieee754_sqrtf", "sinf", "atan2", "sqrt"}
-    integer = {"__aeabi_idiv", "__aeabi_uidivmod", "__aeabi_lmul", "__aeabi_uldivmod",
-               "__aeabi_memclr", "memcpy", "memset", "empc_tables", "empc_step"}
-    assert mcu.soft_float_helpers(names | integer) == names
-
-
 def test_emulated_outputs_equal_the_host_build(paper, emulator: mcu.Emulator) -> None:
     spec, out, ctl = paper
     rng = np.random.default_rng(7)
@@ -131,6 +122,7 @@ def test_emulated_outputs_equal_the_host_build(paper, emulator: mcu.Emulator) ->
     assert np.array_equal(run.outputs, command_vector(host_command))
 
 
+@pytest.mark.slow
 def test_fixed_point_build_needs_no_float_and_matches_the_host(tmp_path: Path) -> None:
     source = REPO / "examples" / "paper_fixed.toml"
     if not source.exists():

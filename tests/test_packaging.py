@@ -9,9 +9,12 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
 from conftest import PAPER_TOML, REPO
 
 
+@pytest.mark.slow
 def test_wheel_install_finds_templates(tmp_path: Path) -> None:
     src = tmp_path / "src"
     src.mkdir()

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
+from conftest import case
 from empc_gen.polytope import chebyshev_ball, facet_point, facet_rows
 
 TOL = 1e-5
@@ -67,7 +68,7 @@ def test_chebyshev_ball_of_an_empty_set_is_none() -> None:
     assert chebyshev_ball(E, np.array([1.0, -2.0, 1.0, 1.0])) is None   # x <= 1, x >= 2
 
 
-@pytest.mark.parametrize("dim", [2, 4, 8, 12])
+@pytest.mark.parametrize("dim", [2, 4, case(8, fast=False), case(12, fast=False)])
 def test_facet_rows_and_points_agree_with_linprog(dim: int) -> None:
     rng = np.random.default_rng(10 + dim)
     checked = 0

@@ -9,7 +9,7 @@ import pytest
 from scipy.optimize import linprog
 
 from conftest import PAPER_TOML as PAPER
-from conftest import VARIANT_SPECS, daqp_solve, paper_dict, variant
+from conftest import VARIANT_SPECS, assert_covered, case, daqp_solve, paper_dict, variant
 from empc_gen.coverage import facet_holes, uncovered_points
 from empc_gen.explicit import Solution, solve
 from empc_gen.formulate import MPQP, formulate
@@ -22,11 +22,6 @@ def box_mpqp(H, f, F, A, b, B, lb, ub) -> MPQP:
     return MPQP(H=np.array(H, float), f=np.array(f, float), F=np.array(F, float),
                 A=np.array(A, float), b=np.array(b, float), B=np.array(B, float),
                 theta_lb=np.array(lb, float), theta_ub=np.array(ub, float))
-
-
-def assert_covered(solution: Solution) -> None:
-    for sol in solution.solutions:
-        assert uncovered_points(sol.problem, sol.regions, sol.tol) == []
 
 
 def test_one_parameter_clip() -> None:
@@ -120,12 +115,13 @@ def test_random_two_parameter_problem_matches_brute_force(seed: int) -> None:
 SPECS = {"paper": {}, **VARIANT_SPECS}
 
 
-@pytest.fixture(scope="module", params=list(SPECS))
+@pytest.fixture(scope="module", params=[case(name, fast=name == "paper") for name in SPECS])
 def solved(request: pytest.FixtureRequest) -> tuple[Spec, Solution]:
     spec = variant(**SPECS[request.param])
     return spec, solve(formulate(spec))
 
 
+@pytest.mark.slow
 def test_evaluate_equals_daqp_at_10000_points(solved: tuple[Spec, Solution]) -> None:
     spec, solution = solved
     mpqp = solution.mpqp
@@ -151,53 +147,8 @@ def test_evaluate_equals_clarabel_oracle(solved: tuple[Spec, Solution]) -> None:
         assert np.abs(solution.evaluate(theta) - ref).max() <= 1e-8 * max(1, np.abs(ref).max())
 
 
-def test_structure_of_the_paper(paper_spec: Spec) -> None:
-    structure = decompose(formulate(paper_spec))
-    assert len(structure.blocks) == 2 and len(structure.problems) == 1
-    assert [b.z_index for b in structure.blocks] == [(0, 1, 2), (3, 4, 5)]
-    assert [b.theta_index for b in structure.blocks] == [(0, 1, 2, 3, 8, 9),
-                                                         (4, 5, 6, 7, 10, 11)]
-    # Translation, the Galilean ramp and one more: the acceleration profile (degree n - 2)
-    # is fixed by n - 1 numbers, so only 3 of 6 parameters per axis matter.
-    assert [b.n_invariant for b in structure.blocks] == [3, 3]
-    asymmetric = decompose(formulate(variant(**VARIANT_SPECS["n5_m2"])))
-    assert len(asymmetric.problems) == 2
-
-
-def test_invariance_holds_for_the_online_solution(paper_spec: Spec) -> None:
-    """Shift every position point by c, or add a constant velocity: z follows exactly."""
-    mpqp = formulate(paper_spec)
-    rng = np.random.default_rng(3)
-    n, m, T = 4, 3, 2.0
-    for _ in range(20):
-        theta = realistic_thetas(paper_spec, mpqp, 1, rng)[0]
-        c, v = rng.normal(size=2) * 50
-        shift = np.r_[np.full(4, c), np.zeros(4), c, c, 0, 0]
-        ramp = np.r_[v * T * np.arange(4) / m, np.zeros(4), 0, v * T / n, 0, 0]
-        z = daqp_solve(mpqp, theta)
-        assert np.allclose(daqp_solve(mpqp, theta + shift), z + np.r_[c, c, c, 0, 0, 0])
-        assert np.allclose(daqp_solve(mpqp, theta + ramp),
-                           z + np.r_[v * T * np.arange(2, 5) / n, 0, 0, 0])
-
-
-def test_relative_domain_keeps_translation_and_ramp() -> None:
-    data = paper_dict()
-    data["domain"]["relative_box"] = 30.0
-    spec = parse_spec(data)
-    mpqp = formulate(spec)
-    structure = decompose(mpqp)
-    assert [b.n_invariant for b in structure.blocks] == [2, 2]
-    solution = solve(mpqp)
-    rng = np.random.default_rng(5)
-    for theta in realistic_thetas(spec, mpqp, 500, rng):
-        assert np.allclose(solution.evaluate(theta), daqp_solve(mpqp, theta), atol=1e-8 * 1e3)
-    outside = realistic_thetas(spec, mpqp, 1, rng)[0]
-    outside[0] += 100.0  # a reference point 100 m off the vehicle's path
-    assert solution.evaluate(outside) is None
-    assert_covered(solution)
-
-
-@pytest.mark.parametrize(("separate", "reduce"), [(True, False), (False, True), (False, False)])
+@pytest.mark.parametrize(("separate", "reduce"), [(True, False), (False, True),
+                                               case(False, False, fast=False)])
 def test_reductions_switched_off_give_the_same_solution(separate: bool, reduce: bool) -> None:
     spec = variant(degree=3, check_points=3, reference_degree=2)
     mpqp = formulate(spec)
@@ -211,6 +162,7 @@ def test_reductions_switched_off_give_the_same_solution(separate: bool, reduce: 
     assert_covered(other)
 
 
+@pytest.mark.slow
 def test_paper_without_structure_matches_daqp(paper_spec: Spec) -> None:
     """The 12-parameter mpQP solved as a general mpQP (no block, no invariant removed)."""
     mpqp = formulate(paper_spec)

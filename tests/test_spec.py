@@ -172,3 +172,12 @@ def test_integers_are_accepted_for_floats() -> None:
     data["mpc"]["P"] = [2, 2]
     spec = parse_spec(data)
     assert spec.mpc.horizon_s == 2.0 and isinstance(spec.mpc.horizon_s, float)
+
+
+def test_measurement_delay_field_is_validated() -> None:
+    data = copy.deepcopy(paper_dict())
+    data["codegen"]["measurement_delay_ticks"] = 11
+    with pytest.raises(SpecError, match="measurement_delay_ticks: must be <= 10"):
+        parse_spec(data, "x.toml")
+    data["codegen"].update(measurement_delay_ticks=1, real="fixed")  # every real type
+    assert parse_spec(data, "x.toml").codegen.measurement_delay_ticks == 1

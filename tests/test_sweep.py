@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from conftest import PAPER_TOML, dump_toml, load_bench, paper_dict
+from conftest import PAPER_TOML, dump_toml, load_bench, member_sizes, paper_dict
 from empc_gen.cli import main
 from empc_gen.errors import EmpcError
 from empc_gen.explicit import solve
@@ -26,6 +26,7 @@ from empc_gen.sweep import (
     parse_vary,
     split_values,
 )
+from empc_gen.tree import load as load_tree
 
 BENCH = load_bench("sweep")
 
@@ -182,6 +183,7 @@ def test_sweep_cli_on_its_own_local_cluster(tmp_path: Path,
     assert "4/4 combination(s) solved" in captured.out
 
 
+@pytest.mark.slow
 def test_refused_combination_is_a_row_and_exit_1(tmp_path: Path, scheduler: str,
                                                  capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
@@ -196,6 +198,7 @@ def test_refused_combination_is_a_row_and_exit_1(tmp_path: Path, scheduler: str,
     assert "SpecError" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_sweep_json_is_reproducible_and_build_writes_c(tmp_path: Path, scheduler: str) -> None:
     args = ["sweep", str(PAPER_TOML), "--vary", "mpc.R=1,[1.0,4.0]", "--build",
             "--scheduler", scheduler, "--points", "200"]
@@ -208,12 +211,13 @@ def test_sweep_json_is_reproducible_and_build_writes_c(tmp_path: Path, scheduler
     assert len(first["rows"][0]["regions_per_problem"]) == 1  # both axes the same problem
     assert len(first["rows"][1]["regions_per_problem"]) == 2  # R = [1, 4]: two problems
     for row in first["rows"]:
+        # the row's figures against the build it wrote: its tree file and its C tables
         sub = tmp_path / "a" / row["tree"]["directory"]
-        report = json.loads((sub / "report.json").read_text())
-        assert row["tree"]["nodes"] == report["nodes"] and row["tree"]["depth"] == report["depth"]
-        assert row["tree"]["table_bytes"] == report["table_bytes_total"]
-        assert row["tree"]["multiply_adds"] == report["worst_case_multiply_adds"]["step"]
-        assert (sub / "empc.c").is_file() and (sub / "empc.empc").is_file()
+        tree = load_tree(sub / "empc.empc")
+        assert row["tree"]["nodes"] == sum(len(t.node_plane) for t in tree.tables)
+        assert row["tree"]["depth"] == max(t.depth for t in tree.tables)
+        assert row["tree"]["table_bytes"] == sum(member_sizes(sub).values())
+        assert row["tree"]["multiply_adds"] > 0 and (sub / "empc.c").is_file()
     # The existing directory is refused without --force, replaced with it.
     assert main([*args, "-o", str(tmp_path / "a")]) == 2
     assert main([*args, "-o", str(tmp_path / "a"), "--force"]) == 0

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import VARIANT_SPECS, daqp_solve, dump_toml, paper_dict, solved, variant
+from conftest import VARIANT_SPECS, case, daqp_solve, dump_toml, paper_dict, solved, variant
 from empc_gen.build import load
 from empc_gen.capi import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK, STATUS_UNAVAILABLE
 from empc_gen.emit import render_files
@@ -30,8 +30,9 @@ from empc_gen.verify import realistic_thetas, uniform_thetas
 SPECS = {"paper": {}, **VARIANT_SPECS}
 
 
-@pytest.fixture(scope="module", params=[(s, o) for s in SPECS for o in ("full", "first_move")],
-                ids=lambda p: f"{p[0]}-{p[1]}")
+@pytest.fixture(scope="module", params=[
+    case((s, o), fast=(s, o) == ("paper", "full"), id=f"{s}-{o}")
+    for s in SPECS for o in ("full", "first_move")])
 def built(request: pytest.FixtureRequest):
     name, outputs = request.param
     spec = variant(codegen={"outputs": outputs}, **SPECS[name])
@@ -135,7 +136,7 @@ def test_a_clipped_point_set_spans_the_cut_polytope() -> None:
 
 
 @pytest.mark.parametrize(("name", "outputs"), [("paper", "full"), ("paper", "first_move"),
-                                               ("n5_m2", "full")])
+                                               case("n5_m2", "full", fast=False, id="n5_m2-full")])
 def test_a_flash_budget_stops_the_tree_at_its_lower_bound(name: str, outputs: str) -> None:
     """`build_tree(max_table_bytes=...)` refuses exactly when the tables' lower bound (4
     bytes a float32 law entry, 3 per inner node) of the whole tree passes the budget
@@ -283,7 +284,7 @@ def worst_error(spec: Spec, solution: Solution, tree: SearchTree, thetas: np.nda
     return worst
 
 
-@pytest.mark.parametrize("outputs", ["full", "first_move"])
+@pytest.mark.parametrize("outputs", ["full", case("first_move", fast=False)])
 def test_tree_without_vertices_equals_solution(tmp_path: Path, outputs: str) -> None:
     spec = seven_parameter_spec(tmp_path, outputs)
     solution = solve_without_vertices(spec)
@@ -306,6 +307,7 @@ def test_tree_without_vertices_is_deterministic_and_order_free(tmp_path: Path) -
     assert dumps(build_tree(dataclasses.replace(solution, solutions=shuffled), spec)) == blob
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("outputs", ["full", "first_move"])
 def test_compiled_tree_without_vertices_equals_the_law(tmp_path: Path, outputs: str) -> None:
     """The C of a 7-parameter build against the Python law, within the rounding bounds."""
@@ -347,6 +349,7 @@ def strip_vertices(solution: Solution) -> Solution:
         for sol in solution.solutions))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("outputs", ["full", "first_move"])
 @pytest.mark.parametrize("name", ["paper", "n3_m4"])
 def test_no_vertex_path_makes_the_vertex_paths_decisions(name: str, outputs: str) -> None:

@@ -9,6 +9,7 @@ up to 3 reduced parameters and found by LPs beyond.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 from typing import Any
@@ -26,15 +27,27 @@ def _combinations(n_rows: int, dim: int) -> np.ndarray:
     return np.array(list(itertools.combinations(range(n_rows), dim))).reshape(-1, dim)
 
 
-def _polytope_vertices(E: FloatArray, e: FloatArray) -> FloatArray | None:
-    """Vertices of a bounded polytope ``E x <= e`` in at most 3 dimensions (all row subsets).
+@dataclasses.dataclass(frozen=True)
+class _VertexSystem:
+    """What the vertices of ``E x <= e`` need of E alone, shared by every e.
 
-    Returns None when the polytope is empty. Rows are unit length, so the feasibility
-    tolerance is a distance.
+    ``combos`` are the subsets of ``dim`` rows and ``ok`` marks those whose matrix is
+    nonsingular; for those, ``cross`` holds the three cross products of Cramer's rule and
+    ``det`` the determinants (3 dimensions), or ``matrices`` the row matrices (fewer).
     """
+
+    combos: np.ndarray
+    ok: np.ndarray
+    matrices: FloatArray
+    cross: tuple[FloatArray, FloatArray, FloatArray] | None = None
+    det: FloatArray | None = None
+
+
+def _vertex_system(E: FloatArray) -> _VertexSystem:
+    """Return the part of the vertex enumeration of ``E x <= e`` that depends on E only."""
     dim = E.shape[1]
     combos = _combinations(len(E), dim)
-    M, rhs = E[combos], e[combos]
+    M = E[combos]
     if dim == 3:  # Cramer's rule with cross products, vectorised
         def cross(u: FloatArray, v: FloatArray) -> FloatArray:
             return np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1],
@@ -44,13 +57,29 @@ def _polytope_vertices(E: FloatArray, e: FloatArray) -> FloatArray | None:
         c12, c20, c01 = cross(M[:, 1], M[:, 2]), cross(M[:, 2], M[:, 0]), cross(M[:, 0], M[:, 1])
         det = np.einsum("ij,ij->i", M[:, 0], c12)
         ok = np.abs(det) > 1e-12
-        X = (rhs[ok, 0, None] * c12[ok] + rhs[ok, 1, None] * c20[ok]
-             + rhs[ok, 2, None] * c01[ok]) / det[ok, None]
+        return _VertexSystem(combos, ok, M[ok], (c12[ok], c20[ok], c01[ok]), det[ok])
+    ok = np.abs(np.linalg.det(M)) > 1e-12
+    return _VertexSystem(combos, ok, M[ok])
+
+
+def _polytope_vertices(E: FloatArray, e: FloatArray,
+                       system: _VertexSystem | None = None) -> FloatArray | None:
+    """Vertices of a bounded polytope ``E x <= e`` in at most 3 dimensions (all row subsets).
+
+    Returns None when the polytope is empty. Rows are unit length, so the feasibility
+    tolerance is a distance. ``system`` is `_vertex_system` (E), for a caller that has
+    it for several e.
+    """
+    system = system if system is not None else _vertex_system(E)
+    rhs = e[system.combos][system.ok]
+    if system.cross is not None and system.det is not None:
+        c12, c20, c01 = system.cross
+        X = (rhs[:, 0, None] * c12 + rhs[:, 1, None] * c20
+             + rhs[:, 2, None] * c01) / system.det[:, None]
     else:
-        ok = np.abs(np.linalg.det(M)) > 1e-12
-        if not np.any(ok):
+        if not np.any(system.ok):
             return None
-        X = np.linalg.solve(M[ok], rhs[ok][..., None])[..., 0]
+        X = np.linalg.solve(system.matrices, rhs[..., None])[..., 0]
     feasible = np.all(e + 1e-10 >= X @ E.T, axis=1)
     return X[feasible] if np.any(feasible) else None
 
@@ -133,13 +162,14 @@ def wrong_leaf_error(table: Table, cells: tuple[Cell, ...], eps: list[FloatArray
         for r in np.flatnonzero(np.any(differs, axis=1)):
             region = cells[r]
             E = np.vstack([path[:, :-1], region.E])
+            system = _vertex_system(E) if table.n_rho <= 3 else None
             for v, (eps_v, margin_v) in enumerate(zip(eps, margin, strict=True)):
                 # The computed rho lies within margin of the true one, which lies in some
                 # region r: every facet of r is relaxed by the margin, so the Lipschitz step
                 # (true rho -> computed rho) stays within r's own law.
                 relax = eps_v[planes] / scale if planes else np.zeros(0)
                 e = np.concatenate([path[:, -1] + relax, region.e + margin_v])
-                X = (_polytope_vertices(E, e) if table.n_rho <= 3
+                X = (_polytope_vertices(E, e, system) if table.n_rho <= 3
                      else _lp_extremes(E, e, leaf_law, laws[r], differs[r]))
                 if X is None:
                     continue

@@ -84,6 +84,17 @@ def rotation(roll: float, pitch: float, yaw: float) -> FloatArray:
     ])
 
 
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Return a x b of two 3-vectors: numpy.cross's products and differences, in its order.
+
+    The same bits as ``np.cross`` (each component ``a_i b_j - a_j b_i`` rounded as it
+    rounds them), without its axis handling, which took 40 % of a flight's time.
+    """
+    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 # State layout: position (3), velocity (3), Euler angles (3), body rates (3), thrust (1),
 # torques (3).
 POS, VEL, EUL, RATE, THRUST, TORQUE = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
@@ -124,7 +135,7 @@ class Quadrotor:
             dx[VEL] += self.drag_force(x[VEL], b3) / mass
         sr, cr, tp, cp = np.sin(roll), np.cos(roll), np.tan(pitch), np.cos(pitch)
         dx[EUL] = np.array([[1, sr * tp, cr * tp], [0, cr, -sr], [0, sr / cp, cr / cp]]) @ w
-        dx[RATE] = (x[TORQUE] - np.cross(w, self.inertia * w)) / self.inertia
+        dx[RATE] = (x[TORQUE] - _cross(w, self.inertia * w)) / self.inertia
         dx[THRUST] = (thrust_cmd - x[THRUST]) / af.motor_time_constant_s
         dx[TORQUE] = (torque_cmd - x[TORQUE]) / af.motor_time_constant_s
         return dx

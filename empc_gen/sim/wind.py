@@ -38,7 +38,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 from empc_gen.bezier import FloatArray
 
@@ -129,6 +128,8 @@ class Wind:
             self._block = sigma * self._rng.standard_normal((1, 2))  # stationary g_0
 
     def _refill(self) -> None:
+        from scipy.signal import lfilter  # here: importing scipy.signal takes a second
+
         assert self._rng is not None
         last = self._block[-1]
         noise = self.b * self._rng.standard_normal((BLOCK, 2))

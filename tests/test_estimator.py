@@ -1,0 +1,142 @@
+"""The disturbance estimate and the step's state machine (estimator.py and the C)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import CALM_WIND, OFFSET_FREE_TOML, case, offset_free
+from empc_gen import estimator
+from empc_gen.capi import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK
+from empc_gen.spec import load_spec
+
+
+def test_gains_put_both_poles_of_the_error_dynamics_at_the_bandwidth() -> None:
+    """z^2 - (2 - l1 - l2 dt) z + (1 - l1) = (z - p)^2, p = exp(-2 pi f / rate), to the 24
+    significant bits the constants keep; every constant exact in float32."""
+    spec = load_spec(OFFSET_FREE_TOML)
+    g = estimator.gains(spec)
+    assert g is not None and spec.disturbance is not None
+    p = math.exp(-2 * math.pi * spec.disturbance.bandwidth_hz / spec.codegen.rate_hz)
+    roots = np.roots([1.0, -(2 - g.velocity_gain - g.disturbance_gain * g.dt),
+                      1 - g.velocity_gain])
+    assert np.allclose(roots, p, rtol=0, atol=1e-3)         # a double root: sqrt(eps) apart
+    assert abs(np.prod(roots) - p * p) < 1e-7 and abs(np.sum(roots) - 2 * p) < 1e-7
+    for value in (g.dt, g.velocity_gain, g.disturbance_gain):
+        assert float(np.float32(value)) == value
+
+
+def test_the_estimate_of_a_constant_bias_converges_at_its_bandwidth() -> None:
+    """The observer on v' = u + d, d a step of 1.5 m/s^2 and u = 0 held: after five time
+    constants 1 / (2 pi f) the estimate is within 5 % of d, and never past the bound."""
+    spec = load_spec(OFFSET_FREE_TOML)
+    assert spec.disturbance is not None
+    logic = estimator.StepLogic(spec, lambda theta: (STATUS_OK, np.zeros(2)))
+    dt, d = estimator.step_s(spec), np.array([1.5, -0.7])
+    tau = 1.0 / (2 * math.pi * spec.disturbance.bandwidth_hz)
+    velocity = np.zeros(2)
+    reference = np.zeros(8)
+    for _ in range(round(5 * tau / dt)):
+        logic.step(np.zeros(2), velocity, 0.0, reference)
+        velocity = velocity + dt * d          # the plant: u = 0 sent, the bias acts
+        assert np.all(np.abs(logic.state.disturbance) <= 2.5)
+    assert np.allclose(logic.state.disturbance, d, rtol=0.05)
+
+
+def test_predict_is_the_kinematics_of_held_accelerations() -> None:
+    """Each command held one step: p + v t + a t^2 / 2 per step, summed in closed form."""
+    rng = np.random.default_rng(2)
+    p0, v0, d = rng.normal(size=2), rng.normal(size=2), rng.normal(size=2)
+    commands = rng.normal(size=(4, 2))
+    dt = 0.02
+    p, v = estimator.predict(p0, v0, commands, d, dt)
+    a = commands + d
+    assert np.allclose(v, v0 + dt * a.sum(axis=0), rtol=0, atol=1e-15)
+    t_left = dt * (len(a) - np.arange(len(a)) - 0.5)      # each command's lever arm
+    assert np.allclose(p, p0 + v0 * dt * len(a) + dt * (a * t_left[:, None]).sum(axis=0),
+                       rtol=0, atol=1e-14)
+
+
+def test_the_step_state_machine() -> None:
+    """The first step only records; a failure records the hover command and unprimes."""
+    spec = load_spec(OFFSET_FREE_TOML)
+    answers = iter([(STATUS_OK, np.array([1.0, -1.0])), (STATUS_DOMAIN, np.ones(2)),
+                    (STATUS_OK, np.array([0.5, 0.5]))])
+    logic = estimator.StepLogic(spec, lambda theta: next(answers))
+    status, u = logic.step(np.zeros(2), np.ones(2), 0.0, np.zeros(8))
+    assert status == STATUS_OK and np.array_equal(logic.state.velocity, np.ones(2))
+    assert logic.state.primed and np.array_equal(logic.state.command, [1.0, -1.0])
+    status, u = logic.step(np.zeros(2), np.ones(2), 0.0, np.zeros(8))
+    assert status == STATUS_DOMAIN and np.all(u == 0) and not logic.state.primed
+    assert np.array_equal(logic.state.command, [0.0, 0.0])
+    status, _ = logic.step(np.zeros(2), np.ones(2), float("nan"), np.zeros(8))
+    assert status == STATUS_NONFINITE          # a NaN yaw: refused before the law
+
+
+@pytest.mark.parametrize("delay", [0, case(2, fast=False)])
+def test_the_compiled_step_is_its_python_twin(tmp_path: Path, delay: int) -> None:
+    """float64 C against StepLogic over 200 ticks of a drifting measurement: the same
+    commands, estimates and history to 1e-12 (two implementations of one state machine)."""
+    import tomllib
+
+    from conftest import dump_toml, solved
+    from empc_gen.build import load
+    from empc_gen.emit import render_files
+    from empc_gen.outdir import write_directory
+    from empc_gen.tree import build_tree
+
+    data = tomllib.loads(OFFSET_FREE_TOML.read_text())
+    data["codegen"].update(real="float64", measurement_delay_ticks=delay)
+    (tmp_path / "s.toml").write_text(dump_toml(data))
+    spec = load_spec(tmp_path / "s.toml")
+    tree = build_tree(solved(spec), spec)
+    ctl = load(write_directory(render_files(tree, spec), tmp_path / "c"))
+    twin = estimator.StepLogic(spec, tree.first_move)
+    rng = np.random.default_rng(4)
+    p, v = np.array([3.0, -2.0]), np.array([1.0, 0.5])
+    for _ in range(200):
+        v = v + rng.normal(0, 0.05, 2)
+        p = p + 0.02 * v
+        reference = np.repeat(p, 4) + np.tile(np.arange(4.0), 2) + rng.normal(0, 0.2, 8)
+        command = ctl.step(p, v, 0.1, reference)
+        status, u = twin.step(p, v, 0.1, reference)
+        state = ctl.state()
+        assert command.status == status == STATUS_OK
+        assert np.allclose(command.accel, u, rtol=0, atol=1e-12)
+        assert np.allclose(state.disturbance, twin.state.disturbance, rtol=0, atol=1e-12)
+        assert np.allclose(state.earlier, twin.state.earlier, rtol=0, atol=1e-12)
+
+
+def test_offset_free_step_failure_keeps_the_estimate(tmp_path: Path) -> None:
+    """NaN or out-of-domain input: its status, the hover command recorded, d^ unchanged,
+    and the next step only records; the estimate stays within its bound throughout."""
+    spec, scenario, _, _, controller = offset_free(tmp_path, "float32", CALM_WIND)
+    from empc_gen.reference import horizon_points
+
+    reference = horizon_points(scenario.trajectory, 3.0, spec.mpc.horizon_s, 3).reshape(-1)
+    controller.init()
+    for k in range(30):   # a steady mismatch: the estimate moves off zero
+        controller.step([1.0, -12.0], [0.5 + 0.1 * k, 0.0], 0.0, reference)
+    held = controller.state()
+    assert held.primed and np.abs(held.disturbance).max() > 0.1
+    assert np.all(np.abs(held.disturbance) <= 2.5)
+    for position, velocity, yaw, code in (([np.nan, 0.0], [0.0, 0.0], 0.0, -1),
+                                          ([1.0, -12.0], [0.0, np.inf], 0.0, -1),
+                                          ([1.0, -12.0], [0.0, 0.0], np.nan, -1),
+                                          ([5000.0, 0.0], [0.0, 0.0], 0.0, -2)):
+        command = controller.step(position, velocity, yaw, reference)
+        after = controller.state()
+        assert command.status == code
+        assert np.all(command.accel == 0) and command.roll == 0 and command.pitch == 0
+        assert np.array_equal(after.disturbance, held.disturbance)
+        assert np.all(after.command == 0) and not after.primed
+    command = controller.step([1.0, -12.0], [0.5, 0.0], 0.0, reference)   # only records
+    assert command.status == 0
+    assert np.array_equal(controller.state().disturbance, held.disturbance)
+    for _ in range(200):  # a wild measurement sequence: d^ never leaves its bound
+        controller.step([1.0, -12.0], list(np.random.default_rng(_).uniform(-40, 40, 2)),
+                        0.0, reference)
+        assert np.all(np.abs(controller.state().disturbance) <= 2.5)

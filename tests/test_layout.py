@@ -1,0 +1,99 @@
+"""The layout: the tables as the C stores them, and the one model of their bytes."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import case, member_sizes, solved, variant
+from empc_gen.emit import render_files
+from empc_gen.layout import _leaf_ref, _ref_encoding, layout, table_bytes
+from empc_gen.outdir import write_directory
+from empc_gen.tree import build_tree
+
+# report.json's table_bytes categories and the members of <name>_tables_t behind them
+CATEGORIES = {
+    "theta_box": ("theta_lb", "theta_ub"), "domain_rows": ("domain",),
+    "nodes": ("node_plane", "node_left", "node_right"), "planes": ("planes",),
+    "laws": ("laws",),
+    "block_maps": ("block_root", "block_theta", "block_out", "block_map", "map_reduce",
+                   "map_lift"),
+    "accel_bounds": ("accel_lo", "accel_hi"),
+    "fixed_point": ("theta_anchor", "out_q", "cordic_atan"),
+}
+BUILDS = {
+    "float32": ({}, {}), "first_move": ({"outputs": "first_move"}, {}),
+    "float64": ({"real": "float64"}, {}), "fixed": ({"real": "fixed"}, {}),
+    "relative_box": ({}, {"relative_box": 30.0}),
+    "degree_6": ({}, {"degree": 6, "check_points": 7}),
+}
+
+
+@pytest.mark.parametrize("build", [case(b, fast=b == "float32") for b in BUILDS])
+def test_table_bytes_are_the_c_compilers_sizes(tmp_path: Path, build: str) -> None:
+    """Each category of the model is the sum of sizeof over its members, exactly; the
+    struct adds only its padding (under 8 bytes a member)."""
+    codegen, fields = BUILDS[build]
+    domain = {"relative_box": fields.pop("relative_box")} if "relative_box" in fields else {}
+    spec = variant(codegen=codegen, **fields)
+    if domain:
+        import dataclasses
+
+        spec = dataclasses.replace(spec, domain=dataclasses.replace(spec.domain, **domain))
+    tree = build_tree(solved(spec), spec)
+    out = write_directory(render_files(tree, spec), tmp_path / "c")
+    sizes = member_sizes(out)
+    model = table_bytes(tree, layout(tree), spec.codegen.real)
+    for category, members in CATEGORIES.items():
+        expected = getattr(model, category)
+        present = sum(sizes.get(m, 0) for m in members)
+        assert present == (expected or 0), (category, sizes)
+    assert set(sizes) <= {m for members in CATEGORIES.values() for m in members}
+    program_struct = subprocess.run(["size", "-A", str(out / "sizes")], check=True,
+                                    capture_output=True, text=True).stdout
+    assert program_struct  # the program linked: every member named exists
+    assert model.total == sum(sizes.values())
+
+
+def test_child_references_encode_inner_nodes_and_leaf_laws() -> None:
+    """The smallest C type that holds both; a leaf is flagged (top bit, or negative)."""
+    # n nodes have indices 0..n - 1 and n laws 0..n - 1: 7 bits hold 127 of each
+    assert _ref_encoding(127, 127) == ("uint8_t", 1)
+    assert _ref_encoding(128, 5) == ("int16_t", 2) == _ref_encoding(5, 128)
+    assert _ref_encoding(2**15 - 1, 5) == ("int16_t", 2)
+    assert _ref_encoding(2**15, 5) == ("int32_t", 4)
+    assert _leaf_ref(5, "uint8_t") == 0x85 and _leaf_ref(5, "int16_t") == -6
+
+
+@pytest.mark.parametrize("outputs", ["full", case("first_move", fast=False)])
+def test_the_layouts_arrays_walk_as_the_tree(outputs: str) -> None:
+    """The C's walk re-done on the flattened arrays (global node and plane indices, flagged
+    leaves, each block's root) reaches each table's leaf law at 2,000 random rho."""
+    spec = variant(codegen={"outputs": outputs}, degree=5, check_points=8)
+    tree = build_tree(solved(spec), spec)
+    lay = layout(tree)
+    rng = np.random.default_rng(1)
+    law_base = np.cumsum([0] + [len(t.laws) for t in tree.tables])
+    for index, block in enumerate(tree.blocks):
+        table = tree.tables[block.table]
+        for _ in range(1000):
+            rho = rng.normal(size=table.n_rho) * 50
+            ref = lay.block_root[index]
+            while not (ref & 0x80 if lay.ref_type == "uint8_t" else ref < 0):
+                plane = np.array(lay.planes[lay.node_plane[ref]])
+                ref = (lay.node_right[ref] if plane[:-1] @ rho > plane[-1]
+                       else lay.node_left[ref])
+            law = ref & 0x7F if lay.ref_type == "uint8_t" else -1 - ref
+            assert law == law_base[block.table] + table.leaf(rho)
+    assert lay.block_map == [0, 0] and len(lay.maps) == 1   # the paper's axes share a map
+
+
+def test_blocks_with_other_weights_have_maps_of_their_own() -> None:
+    from conftest import VARIANT_SPECS
+
+    spec = variant(**VARIANT_SPECS["n5_m2"])
+    lay = layout(build_tree(solved(spec), spec))
+    assert lay.block_map == [0, 1] and len(lay.maps) == 2
