@@ -52,6 +52,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/sweep.py
 	$(BIN)/python bench/offset_free.py
 	$(BIN)/python bench/reference_sweep.py
+	$(BIN)/python bench/three_d.py
 	$(BIN)/python bench/online_host.py
 	$(BIN)/python bench/cortex_m.py
 	$(BIN)/python bench/report.py

@@ -25,3 +25,17 @@ for build in "real=float32" "real=float64" "outputs=first_move" "real=fixed" "re
     "$WORK/c/empc_data.c" -lm -o "$WORK/fuzz"
   (cd "$WORK" && ./fuzz -runs="$RUNS" -max_len=256 2>&1 | grep -E "^Done|ERROR|SUMMARY" | sed "s/^/$build: /")
 done
+# The stateful API (tests/c/fuzz_stateful.c): flights of up to 64 steps on one state, and
+# hostile segments for the reference window; 2-D with the estimator and a delay, and 3-D.
+for example in paper_offset_free helix; do
+  sed -e 's/^name = .*/name = "empc"/' -e 's/^rate_hz = 50/rate_hz = 50\nmeasurement_delay_ticks = 1/' \
+    "$ROOT/examples/$example.toml" > "$WORK/spec.toml"
+  rm -rf "$WORK/c"
+  "$ROOT/.venv/bin/empc-gen" build "$WORK/spec.toml" -o "$WORK/c" > /dev/null 2>&1
+  clang -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
+    -DCTL_HEADER='"empc_internal.h"' -DCTL_PREFIX=empc_ -DCTL_UPPER=EMPC -DCTL_TABLES=empc_tables \
+    -I "$WORK/c" "$ROOT/tests/c/fuzz_stateful.c" "$WORK/c/empc.c" "$WORK/c/empc_data.c" -lm \
+    -o "$WORK/fuzz_stateful"
+  (cd "$WORK" && ./fuzz_stateful -runs="$RUNS" -max_len=4096 2>&1 | grep -E "^Done|ERROR|SUMMARY" \
+    | sed "s/^/$example stateful: /")
+done

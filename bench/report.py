@@ -2,7 +2,8 @@
 
 Every table of that page is generated here from what the benchmarks wrote into
 results.json (bench/offline.py: "offline", bench/sweep.py: "sweep", bench/offset_free.py:
-"offset_free", bench/reference_sweep.py: "reference_sweep", bench/online_host.py:
+"offset_free", bench/reference_sweep.py: "reference_sweep", bench/three_d.py: "three_d",
+bench/online_host.py:
 "online_host", bench/cortex_m.py: "cortex_m4", "cortex_m4_tracking", "cortex_m0plus" and
 "memory"), beside the
 prose that says what each benchmark measures. A section missing from results.json gets
@@ -151,7 +152,8 @@ def header(results: Section, results_path: Path, today: dt.date) -> list[str]:
         + (f"; not in this run: {', '.join(f'`{k}`' for k in absent)}." if absent else "."),
         "",
         "`make bench` runs `bench/offline.py`, `bench/sweep.py`, `bench/offset_free.py`, "
-        "`bench/reference_sweep.py`, `bench/online_host.py` and `bench/cortex_m.py`. Each "
+        "`bench/reference_sweep.py`, `bench/three_d.py`, `bench/online_host.py` and "
+        "`bench/cortex_m.py`. Each "
         "measures its part side by side in one run, prints a table and "
         "writes its section of `build/bench/results.json`, every figure with its inputs "
         "and flags; this page is that file, rendered. Timings on a shared machine vary by "
@@ -340,6 +342,44 @@ def offset_free(s: list[Section] | Section) -> list[str]:
             "", f"Targets met in {met} of {len(rows_in)} flights. Every flight in full: "
             "`build/bench/offset_free.json`; why the misses miss: "
             "[tracking.md](tracking.md#measured)."]
+
+
+def three_d(s: Section) -> list[str]:
+    offline = s.get("offline", {})
+    lines = [f"Solve (formulate + solve, median of 5): 3-D {number(offline.get('solve_3d_s'))} s, "
+             f"the same spec without z {number(offline.get('solve_2d_s'))} s: ratio "
+             f"{number(offline.get('ratio'), '.2f')} (target ≤ 1.6).", ""]
+    m4 = [[str(r.get("build")), str(r.get("table_bytes")), str(r.get("flash_bytes")),
+           str(r.get("step_instructions"))] for r in s.get("cortex_m4f", [])]
+    if m4:
+        lines += [*table(["float32 build", "table bytes", "flash bytes",
+                          "step instructions (M4F, worst)"], m4, left=1), "",
+                  "Targets: step ≤ 1,800 (≤ 1,900 with the delay), tables ≤ 8 KB full and "
+                  "≤ 3 KB first move.", ""]
+    rows = []
+    for r in s.get("flights", []):
+        target = r.get("target_steady_m")
+        verdict = ("" if target is None else ("met" if r.get("met") else "**missed**"))
+        if "final_dz_mps2" in r:
+            verdict = (f"dz {number(r['final_dz_mps2'], '.3f')} vs "
+                       f"{number(r['expected_dz_mps2'], '.3f')}: "
+                       + ("met" if r.get("dz_within_10pct") else "**missed**"))
+        limits = "yes" if r.get("thrust_within", True) and r.get("tilt_within", True) else "no"
+        rows.append([str(r.get("flight")), str(r.get("plant")),
+                     number(r.get("settle_time_s"), ".2f"), mm(r.get("steady_rms_m")),
+                     mm(r.get("steady_rms_horizontal_m")), mm(r.get("steady_rms_vertical_m")),
+                     mm(r.get("final_error_m")), limits, mm(target), verdict])
+    paper = s.get("paper_as_3d", {})
+    ratio = paper.get("horizontal_ratio", {})
+    return [*lines,
+            *table(["flight", "plant", "settle s", "steady RMS mm", "horizontal mm",
+                    "vertical mm", "final mm", "thrust, tilt within", "target mm", "target"],
+                   rows, left=2),
+            "", f"The paper's scenario flown by the 3-D law against the 2-D law: horizontal "
+            f"steady RMS ratio {number(ratio.get('steady_rms_m'), '.3f')}, tracking RMS ratio "
+            f"{number(ratio.get('tracking_rms_m'), '.3f')} (target: within 10 %), vertical "
+            f"steady RMS {mm(paper.get('vertical_steady_rms_m'))} mm (target ≤ 5). Why the "
+            "misses miss: [three_d.md](three_d.md#measured)."]
 
 
 def reference_sweep(s: Section) -> list[str]:
@@ -606,6 +646,14 @@ SECTIONS: tuple[tuple[str, str, str, Renderer], ...] = (
      "at zero. Plants: the builtin one with rotor drag 0.2 N/(m/s), a 4 m/s wind and 1 m/s "
      "RMS gusts, and RotorPy with its drag.",
      reference_sweep),
+    ("three_d", "3-D tracking: the helix (`bench/three_d.py`)",
+     "`examples/helix.toml` (a climbing helix, radius 10 m, 5 m/s along it, 1 m/s up, started "
+     "5 m off it) through the compiled C: nominal, the plant's mass ×0.8 and ×1.2 (the spec "
+     "unchanged) with 2 cm / 5 cm/s measurement noise over seeds 1–5, the same masses "
+     "without noise (the final hover's dz estimate against g |m_plant / m_spec − 1|), and "
+     "the paper's scenario flown by a 3-D law against the 2-D one; the offline solve and "
+     "the Cortex-M4F builds of the helix.",
+     three_d),
     ("online_host", "Host, online: ns per call (`bench/online_host.py`)",
      "Nanoseconds per call on this host, timed in C (`clock_gettime`): the generated "
      "`empc_solve` and `empc_step` (float32, `-O2`) beside DAQP's C library on the same QP "

@@ -58,6 +58,7 @@ class Command:
     roll: float
     pitch: float
     thrust: float
+    quaternion: FloatArray | None = None  # 3-D builds: (w, x, y, z), world NED to body FRD
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ class State:
     velocity: FloatArray | None
     disturbance: FloatArray | None
     primed: bool
-    earlier: FloatArray  # the commands sent before the last, oldest first: (delay, 2)
+    earlier: FloatArray  # the commands sent before the last, oldest first: (delay, n_axes)
 
 
 class Controller:
@@ -88,6 +89,7 @@ class Controller:
         self._init = getattr(lib, f"{name}_init")
         self._real = f"{name}_real_t"
         self.n_theta, self.n_z, self.n_ref = report.n_theta, report.n_z, report.n_ref
+        self.n_axes = report.n_axes
         self.has_disturbance = report.disturbance is not None
         self.delay = report.measurement_delay_ticks
         self.real = RealType(report.real)
@@ -111,7 +113,7 @@ class Controller:
                      else None,
                      primed=bool(s.primed),
                      earlier=np.array([self.from_c(row, "accel") for row in s.earlier])
-                     if self.delay else np.zeros((0, 2)))
+                     if self.delay else np.zeros((0, self.n_axes)))
 
     def to_c(self, values: Any, quantity: str) -> NDArray[Any]:
         """Return values as the C type holds them (fixed point: round(x 2^q), saturated)."""
@@ -140,9 +142,9 @@ class Controller:
             int, FloatArray]:
         """Return (status, reference) from ``<name>_reference_window`` (floating builds).
 
-        ``segments`` is ``[(points (2, k + 1), duration_s), ...]`` as
+        ``segments`` is ``[(points (n_axes, k + 1), duration_s), ...]`` as
         `empc_gen.reference.Trajectory.from_points` takes it; the result has the layout
-        ``step`` takes (x row, then y row).
+        ``step`` takes (x row, then y row, then z row in 3-D).
         """
         if self.real == "fixed":
             raise BuildError("reference_window is generated for floating-point builds only")
@@ -152,8 +154,8 @@ class Controller:
             points = np.asarray(points, dtype=float)
             c_seg.degree = points.shape[1] - 1
             c_seg.duration_s = float(duration)
-            for axis in range(2):
-                for j, value in enumerate(points[axis][:self.n_ref // 2]):
+            for axis in range(self.n_axes):
+                for j, value in enumerate(points[axis][:self.n_ref // self.n_axes]):
                     c_seg.points[axis][j] = float(value)
         out = self._ffi.new(f"{self._real}[{self.n_ref}]")
         status = getattr(self._lib, f"{name}_reference_window")(c_segments, len(segments),
@@ -164,16 +166,19 @@ class Controller:
         """Return the `Command` from ``<name>_step`` (which updates the state)."""
         command = self._ffi.new(f"{self.report.name}_command_t *")
         yaw_c = self.to_c([yaw], "yaw")[0]
-        status = self._step(self._state, self._array(position, 2, "position", "position"),
-                            self._array(velocity, 2, "velocity", "velocity"),
+        status = self._step(self._state,
+                            self._array(position, self.n_axes, "position", "position"),
+                            self._array(velocity, self.n_axes, "velocity", "velocity"),
                             float(yaw_c) if self.real != "fixed" else int(yaw_c),
                             self._array(reference, self.n_ref, "reference", "reference"),
                             command)
         accel = self.from_c(command.accel, "accel")
         roll, pitch, thrust = (self.from_c([getattr(command, f)], f)[0]
                                for f in ("roll", "pitch", "thrust"))
+        quaternion = (np.array(list(command.quaternion), dtype=float) if self.n_axes == 3
+                      else None)
         return Command(status=int(status), accel=accel, roll=float(roll), pitch=float(pitch),
-                       thrust=float(thrust))
+                       thrust=float(thrust), quaternion=quaternion)
 
 
 def load(directory: str | Path, *, extra_cflags: list[str] | None = None,

@@ -19,7 +19,7 @@ from empc_gen.formulate import MPQP, formulate
 from empc_gen.outdir import install_directory, require_fresh_directory, staging_directory
 from empc_gen.sim.plant import PLANTS
 from empc_gen.solution import Solution
-from empc_gen.spec import Spec, load_spec
+from empc_gen.spec import Spec, load_spec, thrust_envelope
 from empc_gen.templating import render
 from empc_gen.tree.empc_file import describe as describe_tree
 from empc_gen.tree.empc_file import load as load_tree
@@ -31,8 +31,12 @@ EXIT_INTERNAL_ERROR = 3
 def describe(spec: Spec, mpqp: MPQP, *, matrices: bool = False) -> str:
     """Return the text `empc-gen info` prints: dimensions, weights, bounds, conditioning."""
     eig = np.linalg.eigvalsh(mpqp.H)
-    half = mpqp.n_z // 2
-    block_diagonal = bool(np.all(mpqp.H[:half, half:] == 0.0))
+    per_axis = mpqp.n_z // spec.n_axes
+    block_diagonal = all(bool(np.all(mpqp.H[a * per_axis:(a + 1) * per_axis, b * per_axis:(
+        b + 1) * per_axis] == 0.0)) for a in range(spec.n_axes) for b in range(spec.n_axes)
+        if a != b)
+    envelope = (thrust_envelope(spec.vehicle, spec.mpc) if spec.vehicle.thrust_max_n is not None
+                else None)
     shown: list[tuple[str, str]] = []
     if matrices:
         with np.printoptions(precision=6, suppress=True, linewidth=140, floatmode="maxprec"):
@@ -41,7 +45,7 @@ def describe(spec: Spec, mpqp: MPQP, *, matrices: bool = False) -> str:
     return render("info.txt.j2", spec=spec, mpqp=mpqp,
                   check_times=", ".join(f"{t:g}" for t in spec.mpc.check_times_s),
                   eig_min=eig[0], eig_max=eig[-1], condition=eig[-1] / eig[0],
-                  block_diagonal=block_diagonal, matrices=shown)
+                  block_diagonal=block_diagonal, matrices=shown, envelope=envelope)
 
 
 def _cmd_info(args: argparse.Namespace) -> int:

@@ -31,8 +31,9 @@ from empc_gen import bezier, estimator, fixed
 from empc_gen.capi import C_TYPES, LIBM, STATUS_CODES
 from empc_gen.errors import BuildError
 from empc_gen.layout import Layout, layout, table_bytes
-from empc_gen.report import ControllerReport, MultiplyAdds, ObserverReport
-from empc_gen.spec import N_AXES, Spec
+from empc_gen.reference import START_MATCHED
+from empc_gen.report import ControllerReport, MultiplyAdds, ObserverReport, ThrustReport
+from empc_gen.spec import AXES_3D, AXIS_NAMES, ReferenceFit, Spec, thrust_envelope
 from empc_gen.templating import render as render_template
 from empc_gen.tree.empc_file import dumps
 from empc_gen.tree.model import SearchTree
@@ -83,7 +84,7 @@ def controller_report(tree: SearchTree, spec: Spec, lay: Layout,
                          else ("sin", "cos", "sqrt", "asin", "atan")),
         status_codes={k: v for k, v in STATUS_CODES.items()
                       if real != "fixed" or k != "ERR_ARGUMENT"},
-        n_ref=N_AXES * (spec.mpc.reference_degree + 1), horizon_s=spec.mpc.horizon_s,
+        n_ref=spec.n_axes * (spec.mpc.reference_degree + 1), horizon_s=spec.mpc.horizon_s,
         velocity_gain_s=spec.mpc.horizon_s / spec.mpc.degree,  # T / n: lam1 = x + (T/n) v
         measurement_delay_ticks=spec.codegen.measurement_delay_ticks,
         rate_hz=spec.codegen.rate_hz,
@@ -91,7 +92,19 @@ def controller_report(tree: SearchTree, spec: Spec, lay: Layout,
             bound_mps2=tuple(observer.bound), step_s=observer.dt, pole=observer.pole,
             velocity_gain=observer.velocity_gain,
             disturbance_gain=observer.disturbance_gain),
-        fixed=plan.report if plan is not None else None)
+        fixed=plan.report if plan is not None else None, thrust=_thrust_report(spec))
+
+
+def _thrust_report(spec: Spec) -> ThrustReport | None:
+    """Return a 3-D build's thrust limits and the box's envelope (None for 2-D)."""
+    v = spec.vehicle
+    if v.thrust_min_n is None or v.thrust_max_n is None or v.max_tilt_rad is None:
+        return None
+    envelope = thrust_envelope(v, spec.mpc)
+    return ThrustReport(mass_kg=v.mass_kg, gravity=v.gravity, thrust_min_n=v.thrust_min_n,
+                        thrust_max_n=v.thrust_max_n, max_tilt_rad=v.max_tilt_rad,
+                        box_thrust_min_n=envelope.thrust_min_n,
+                        box_thrust_max_n=envelope.thrust_max_n, box_tilt_rad=envelope.tilt_rad)
 
 
 @dataclass(frozen=True)
@@ -220,8 +233,21 @@ def _constants(spec: Spec) -> dict[str, Any]:
                       if spec.disturbance is not None else []),
         "theta_box_c": _si(box.theta_box),
         "relative_box_c": _si(box.relative_box) if box.relative_box is not None else None,
-        "axes": "XYZ"[:N_AXES],
+        "axes": AXIS_NAMES[:spec.n_axes].upper(),
+        "n_axes": spec.n_axes, "three_d": spec.n_axes == AXES_3D,
+        "axis_list": ", ".join(AXIS_NAMES[:spec.n_axes]),
+        "d_list": ", ".join(f"d{a}" for a in AXIS_NAMES[:spec.n_axes]),
+        **_vehicle_constants(spec),
     }
+
+
+def _vehicle_constants(spec: Spec) -> dict[str, str]:
+    """Return the 3-D header's vehicle constants (none for the 2-D law)."""
+    v = spec.vehicle
+    if v.thrust_min_n is None or v.thrust_max_n is None or v.max_tilt_rad is None:
+        return {}
+    return {"thrust_min_c": _si(v.thrust_min_n), "thrust_max_c": _si(v.thrust_max_n),
+            "max_tilt_c": _si(v.max_tilt_rad), "mass_c": _si(v.mass_kg)}
 
 
 def _si(value: float) -> str:
@@ -234,7 +260,13 @@ def _window_context(spec: Spec, real: str) -> dict[str, Any]:
     """Return the constants of ``<name>_reference_window`` (degree m of the reference)."""
     degree = spec.mpc.reference_degree
     nodes, weights = np.polynomial.legendre.leggauss(degree + 1)
+    gram = bezier.bernstein_gram(degree)
+    known = min(START_MATCHED, degree + 1)
     return {
+        "fit": str(spec.mpc.reference_fit), "fit_known": known,
+        "fit_free_inv": ([_reals(row, real) for row in np.linalg.inv(gram[known:, known:])]
+                         if known <= degree else []),
+        "fit_cross": [_reals(row, real) for row in gram[:known, known:]],
         "horizon_c": c_real(spec.mpc.horizon_s, real),
         "gl_node": _reals((nodes + 1) / 2, real), "gl_weight": _reals(weights / 2, real),
         "binomial": _reals([math.comb(degree, j) for j in range(degree + 1)], real),
@@ -251,6 +283,10 @@ def spec_hash(spec: Spec) -> str:
     """
     fields = dataclasses.asdict(spec)
     fields.pop("source", None)
+    for key in [k for k, v in fields["vehicle"].items() if v is None]:
+        del fields["vehicle"][key]  # 2-D specs: the 3-D fields unset, the hash as before
+    if fields["mpc"]["reference_fit"] == ReferenceFit.LEAST_SQUARES:
+        del fields["mpc"]["reference_fit"]  # the default: the hash as before the field
     text = json.dumps(fields, sort_keys=True, default=str, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -271,7 +307,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "source": Path(spec.source).name, "outputs": tree.outputs,
         "ref_t": lay.ref_type, "plane_t": lay.plane_type, "n_maps": len(lay.maps),
         "n_theta": tree.n_theta, "n_z": report.n_z,
-        "n_ref": 2 * (spec.mpc.reference_degree + 1), "n_out": tree.n_out,
+        "n_ref": spec.n_axes * (spec.mpc.reference_degree + 1), "n_out": tree.n_out,
         "n_blocks": len(tree.blocks), "n_rho": lay.n_rho, "n_block_theta": lay.n_block_theta,
         "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d),
         "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),

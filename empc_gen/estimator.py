@@ -63,7 +63,7 @@ class ObserverGains:
     pole: float
     velocity_gain: float
     disturbance_gain: float
-    bound: tuple[float, float]
+    bound: tuple[float, ...]
 
 
 CONSTANT_BITS = 24  # significant bits of the estimator's constants: float32's mantissa
@@ -93,7 +93,7 @@ def since_measurement(earlier: FloatArray, command: FloatArray) -> FloatArray:
     first) and ``command`` the last: with a delay of k ticks the last k commands.
     """
     if not len(earlier):
-        return np.zeros((0, N_AXES))
+        return np.zeros((0, len(command)))
     return np.vstack([earlier[1:], command])
 
 
@@ -111,6 +111,8 @@ def gains(spec: Spec) -> ObserverGains | None:
 @dataclass
 class StepState:
     """``<name>_state_t``: the commands sent, the estimator's v^ and d^, primed.
+
+    The defaults are the paper's two axes; `StepLogic` sizes them for its spec.
 
     ``command`` is the command sent last; ``earlier`` (one row per tick of measurement
     delay, oldest first) the ones sent before it.
@@ -161,7 +163,7 @@ def step_theta(spec: Spec, position: FloatArray, velocity: FloatArray, reference
     none without delay), ``disturbance`` the estimate d^ the step uses (None without
     ``[disturbance]``), which also drives the prediction.
     """
-    d = disturbance if disturbance is not None else np.zeros(N_AXES)
+    d = disturbance if disturbance is not None else np.zeros(spec.n_axes)
     now = predict(position, velocity, since, d, step_s(spec))
     return theta_from(np.r_[now], reference, spec, disturbance)
 
@@ -199,7 +201,9 @@ class StepLogic:
         self.theta: FloatArray | None = None  # the last theta formed
 
     def _fresh(self) -> StepState:
-        return StepState(earlier=np.zeros((self.delay, N_AXES)))
+        n = self.spec.n_axes
+        return StepState(command=np.zeros(n), velocity=np.zeros(n), disturbance=np.zeros(n),
+                         earlier=np.zeros((self.delay, n)))
 
     def init(self) -> None:
         """``<name>_init``: forget everything."""
@@ -213,12 +217,13 @@ class StepLogic:
         theta = step_theta(self.spec, position, velocity, reference,
                            self.state.since_measurement(), d_est)
         self.theta = theta
+        hover = np.zeros(self.spec.n_axes)
         status, u = (self.first_move(theta) if np.isfinite(yaw)
-                     else (STATUS_NONFINITE, np.zeros(N_AXES)))
+                     else (STATUS_NONFINITE, hover))
         if status != STATUS_OK:
-            self.state.record(np.zeros(N_AXES))
+            self.state.record(hover)
             self.state.primed = False
-            return status, np.zeros(N_AXES)
+            return status, hover
         self.state.record(u)
         if v_est is not None and d_est is not None:
             self.state.velocity, self.state.disturbance = v_est, d_est

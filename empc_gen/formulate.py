@@ -1,6 +1,7 @@
 """The paper's tracking MPC as a multi-parametric QP (eq. 21-40), in the paper's coordinates.
 
-Per axis a in (x, y), with weights p, q, r, output degree n and reference degree m:
+Per axis a in (x, y), and z with three axes (NED, z down), with weights p, q, r, output
+degree n and reference degree m:
 
 * cost (eq. 21-25): ``J = lam^T H lam - 2 Lam0^T F lam + const`` with
   ``H = V_n^T (p T_P + q T_Q + r T_R) V_n`` and ``F = V_m^T (p T_P' + q T_Q') V_n``;
@@ -10,8 +11,9 @@ Per axis a in (x, y), with weights p, q, r, output degree n and reference degree
 * constraints (eq. 27-28, 37-40): ``u_min <= tau_u(t_i) (V1 Lam1 + V2 Lam2) <= u_max``.
 
 The `MPQP` is written as ``min 1/2 z^T H z + (f + F theta)^T z  s.t.  A z <= b + B theta``
-with ``z = Lam2 = [lam_x2..lam_xn, lam_y2..lam_yn]`` and
-``theta = [Lam0_x, Lam0_y, lam_x0, lam_x1, lam_y0, lam_y1]`` (eq. 36). The matrices carry
+with ``z = Lam2 = [lam_x2..lam_xn, lam_y2..lam_yn(, lam_z2..lam_zn)]`` and
+``theta = [Lam0_x, Lam0_y(, Lam0_z), lam_x0, lam_x1, lam_y0, lam_y1(, lam_z0, lam_z1)]``
+(eq. 36), then ``[dx, dy(, dz)]`` with ``[disturbance]``. The matrices carry
 the factor 2 of eq. 35, so the MPQP objective equals the paper's cost J minus a term
 that depends on theta only.
 """
@@ -27,10 +29,9 @@ from scipy.linalg import solve_triangular
 from empc_gen import bezier
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import FormulationError
-from empc_gen.spec import N_AXES, Spec
+from empc_gen.spec import AXIS_NAMES, Spec
 
 N_KNOWN = 2  # control points per axis fixed by the initial position and velocity (eq. 30)
-AXES = "xy"
 
 
 def _frozen(array: FloatArray) -> FloatArray:
@@ -169,51 +170,54 @@ def theta_from(state: FloatArray, reference_points: FloatArray, spec: Spec,
 
     Parameters
     ----------
-    state : array_like, shape (4,)
-        ``[x0, y0, vx0, vy0]``, the initial state x_0 of eq. 8.
-    reference_points : array_like, shape (2, m + 1) or (2 (m + 1),)
-        Lam0: the reference's control points over the horizon, x row then y row (eq. 20).
+    state : array_like, shape (2 n_axes,)
+        ``[x0, y0, vx0, vy0]`` (``[x0, y0, z0, vx0, vy0, vz0]`` with three axes), the
+        initial state x_0 of eq. 8.
+    reference_points : array_like, shape (n_axes, m + 1) or (n_axes (m + 1),)
+        Lam0: the reference's control points over the horizon, one row per axis (eq. 20).
     spec : Spec
         Gives the degrees and the horizon.
-    disturbance : array_like, shape (2,), optional
-        The disturbance estimate ``[dx, dy]`` (m/s^2), appended when the spec has
+    disturbance : array_like, shape (n_axes,), optional
+        The disturbance estimate ``[dx, dy(, dz)]`` (m/s^2), appended when the spec has
         ``[disturbance]`` (zero if not given).
 
     Returns
     -------
-    ndarray, shape (2 (m + 1) + 4,), or (2 (m + 1) + 6,) with ``[disturbance]``
-        ``[Lam0_x, Lam0_y, lam_x0, lam_x1, lam_y0, lam_y1(, dx, dy)]``.
+    ndarray, shape (n_axes (m + 3),), or (n_axes (m + 4),) with ``[disturbance]``
+        ``[Lam0_x, Lam0_y, (Lam0_z), lam_x0, lam_x1, lam_y0, lam_y1, (lam_z0, lam_z1),
+        (dx, dy, (dz))]``.
     """
-    mpc = spec.mpc
+    mpc, n_axes = spec.mpc, spec.n_axes
     state = np.asarray(state, dtype=float).reshape(-1)
-    if state.shape != (2 * N_AXES,):
-        raise FormulationError(f"state must be [x, y, vx, vy], got shape {state.shape}")
+    if state.shape != (2 * n_axes,):
+        names = ", ".join([*AXIS_NAMES[:n_axes], *(f"v{a}" for a in AXIS_NAMES[:n_axes])])
+        raise FormulationError(f"state must be [{names}], got shape {state.shape}")
     ref = np.asarray(reference_points, dtype=float).reshape(-1)
-    if ref.shape != (N_AXES * (mpc.reference_degree + 1),):
+    if ref.shape != (n_axes * (mpc.reference_degree + 1),):
         raise FormulationError(
-            f"reference_points must hold {N_AXES} x {mpc.reference_degree + 1} control points, "
+            f"reference_points must hold {n_axes} x {mpc.reference_degree + 1} control points, "
             f"got {ref.size}")
-    known = [known_points(state[axis], state[N_AXES + axis], mpc.degree, mpc.horizon_s)
-             for axis in range(N_AXES)]
+    known = [known_points(state[axis], state[n_axes + axis], mpc.degree, mpc.horizon_s)
+             for axis in range(n_axes)]
     if spec.disturbance is None:
         return np.concatenate([ref, *known])
-    d = np.zeros(N_AXES) if disturbance is None else np.asarray(disturbance, dtype=float)
-    return np.concatenate([ref, *known, d.reshape(N_AXES)])
+    d = np.zeros(n_axes) if disturbance is None else np.asarray(disturbance, dtype=float)
+    return np.concatenate([ref, *known, d.reshape(n_axes)])
 
 
 def split_theta(theta: FloatArray, spec: Spec) -> tuple[FloatArray, FloatArray]:
-    """Split theta into (Lam0 of shape (2, m + 1), Lam1 of shape (2, 2)); d is left out."""
-    n_ref = spec.mpc.reference_degree + 1
+    """Split theta into (Lam0, shape (n_axes, m + 1); Lam1, shape (n_axes, 2)); d left out."""
+    n_ref, n_axes = spec.mpc.reference_degree + 1, spec.n_axes
     theta = np.asarray(theta, dtype=float)
-    end = N_AXES * (n_ref + N_KNOWN)
-    return (theta[: N_AXES * n_ref].reshape(N_AXES, n_ref),
-            theta[N_AXES * n_ref:end].reshape(N_AXES, N_KNOWN))
+    end = n_axes * (n_ref + N_KNOWN)
+    return (theta[: n_axes * n_ref].reshape(n_axes, n_ref),
+            theta[n_axes * n_ref:end].reshape(n_axes, N_KNOWN))
 
 
 def control_points(theta: FloatArray, z: FloatArray, spec: Spec) -> FloatArray:
-    """Return the full control points ``[Lam1 | Lam2]`` per axis, shape (2, n + 1)."""
+    """Return the full control points ``[Lam1 | Lam2]`` per axis, shape (n_axes, n + 1)."""
     _, lam1 = split_theta(theta, spec)
-    lam2 = np.asarray(z, dtype=float).reshape(N_AXES, spec.mpc.degree + 1 - N_KNOWN)
+    lam2 = np.asarray(z, dtype=float).reshape(spec.n_axes, spec.mpc.degree + 1 - N_KNOWN)
     return np.hstack([lam1, lam2])
 
 
@@ -271,15 +275,15 @@ def first_move_rows(spec: Spec, n_z: int, n_theta: int) -> tuple[FloatArray, Flo
     """
     row = acceleration_rows(spec)[0]           # tau_u(0) V over [lam0, lam1 | lam2..lamn]
     n_free = spec.mpc.degree + 1 - N_KNOWN
-    n_ref = spec.mpc.reference_degree + 1
-    W_z = np.zeros((N_AXES, n_z))
-    W_t = np.zeros((N_AXES, n_theta))
-    for axis in range(N_AXES):
+    n_ref, n_axes = spec.mpc.reference_degree + 1, spec.n_axes
+    W_z = np.zeros((n_axes, n_z))
+    W_t = np.zeros((n_axes, n_theta))
+    for axis in range(n_axes):
         W_z[axis, axis * n_free:(axis + 1) * n_free] = row[N_KNOWN:]
-        known = N_AXES * n_ref + axis * N_KNOWN
+        known = n_axes * n_ref + axis * N_KNOWN
         W_t[axis, known:known + N_KNOWN] = row[:N_KNOWN]
         if spec.disturbance is not None:
-            W_t[axis, N_AXES * (n_ref + N_KNOWN) + axis] = -1.0
+            W_t[axis, n_axes * (n_ref + N_KNOWN) + axis] = -1.0
     return W_z, W_t
 
 
@@ -318,14 +322,14 @@ def relative_domain_rows(spec: Spec) -> tuple[FloatArray, FloatArray]:
     """
     mpc = spec.mpc
     n, m = mpc.degree, mpc.reference_degree
-    n_ref = m + 1
-    n_theta = N_AXES * (n_ref + N_KNOWN)
+    n_ref, n_axes = m + 1, spec.n_axes
+    n_theta = n_axes * (n_ref + N_KNOWN)
     bound = spec.domain.relative_box
     if bound is None:
         return np.zeros((0, n_theta)), np.zeros(0)
     rows = []
-    for axis in range(N_AXES):
-        lam0 = N_AXES * n_ref + axis * N_KNOWN
+    for axis in range(n_axes):
+        lam0 = n_axes * n_ref + axis * N_KNOWN
         for k in range(n_ref):
             row = np.zeros(n_theta)
             ramp = n * k / m if m > 0 else 0.0
@@ -350,54 +354,55 @@ def formulate(spec: Spec) -> MPQP:
         In the paper's coordinates; for the paper's case theta in R^12, z in R^6 and
         20 constraints (all upper bounds at the s check points, x then y, then all lower).
     """
-    mpc = spec.mpc
+    mpc, n_axes = spec.mpc, spec.n_axes
+    axes = AXIS_NAMES[:n_axes]
     n, m = mpc.degree, mpc.reference_degree
     n_free, n_ref = n + 1 - N_KNOWN, m + 1
-    n_z, n_theta = N_AXES * n_free, N_AXES * (n_ref + N_KNOWN)
+    n_z, n_theta = n_axes * n_free, n_axes * (n_ref + N_KNOWN)
     H = np.zeros((n_z, n_z))
     F = np.zeros((n_z, n_theta))
-    for axis in range(N_AXES):
+    for axis in range(n_axes):
         cost = axis_cost(spec, axis)
         zs = slice(axis * n_free, (axis + 1) * n_free)
         ref_cols = slice(axis * n_ref, (axis + 1) * n_ref)
-        known_cols = slice(N_AXES * n_ref + axis * N_KNOWN, N_AXES * n_ref + (axis + 1) * N_KNOWN)
+        known_cols = slice(n_axes * n_ref + axis * N_KNOWN, n_axes * n_ref + (axis + 1) * N_KNOWN)
         H[zs, zs] = 2.0 * cost.H[N_KNOWN:, N_KNOWN:]               # 2 H22
         F[zs, ref_cols] = -2.0 * cost.F[:, N_KNOWN:].T              # -2 F2^T Lam0
         F[zs, known_cols] = 2.0 * cost.H[N_KNOWN:, :N_KNOWN]        # 2 H21 Lam1
 
     # With [disturbance], theta ends with d = [dx, dy]: x'' = u + d, and the bounds hold
     # the command u = x'' - d, so d enters the constraints only (eq. 36 otherwise).
-    n_d = N_AXES if spec.disturbance is not None else 0
+    n_d = n_axes if spec.disturbance is not None else 0
     if n_d:
         F = np.hstack([F, np.zeros((n_z, n_d))])
     accel, labels = constraint_rows(spec)
     rows_A, rows_b, rows_B, names = [], [], [], []
     for sign, bound in ((1.0, mpc.accel_max), (-1.0, mpc.accel_min)):
         for i, label in enumerate(labels):
-            for axis in range(N_AXES):
+            for axis in range(n_axes):
                 a_row = np.zeros(n_z)
                 b_row = np.zeros(n_theta + n_d)
                 a_row[axis * n_free:(axis + 1) * n_free] = sign * accel[i, N_KNOWN:]
-                known = N_AXES * n_ref + axis * N_KNOWN
+                known = n_axes * n_ref + axis * N_KNOWN
                 b_row[known:known + N_KNOWN] = -sign * accel[i, :N_KNOWN]
                 if n_d:
                     b_row[n_theta + axis] = sign
                 rows_A.append(a_row)
                 rows_B.append(b_row)
                 rows_b.append(sign * bound[axis])
-                command = f"a{AXES[axis]}({label})" + (f" - d{AXES[axis]}" if n_d else "")
+                command = f"a{axes[axis]}({label})" + (f" - d{axes[axis]}" if n_d else "")
                 names.append(f"{command} {'<=' if sign > 0 else '>='} {bound[axis]:g}")
     box = spec.domain.theta_box
     D, d = relative_domain_rows(spec)
-    theta_names = ([f"Lam0_{a}{k}" for a in AXES for k in range(n_ref)]
-                   + [f"lam_{a}{k}" for a in AXES for k in range(N_KNOWN)])
+    theta_names = ([f"Lam0_{a}{k}" for a in axes for k in range(n_ref)]
+                   + [f"lam_{a}{k}" for a in axes for k in range(N_KNOWN)])
     lb, ub = np.full(n_theta, -box), np.full(n_theta, box)
     if spec.disturbance is not None:
-        theta_names += [f"d{a}" for a in AXES]
+        theta_names += [f"d{a}" for a in axes]
         bound_d = np.array(spec.disturbance.bound_mps2)
         lb, ub = np.concatenate([lb, -bound_d]), np.concatenate([ub, bound_d])
         D = np.hstack([D, np.zeros((len(d), n_d))])
-    z_names = [f"lam_{a}{k}" for a in AXES for k in range(N_KNOWN, n + 1)]
+    z_names = [f"lam_{a}{k}" for a in axes for k in range(N_KNOWN, n + 1)]
     mpqp = MPQP(H=H, f=np.zeros(n_z), F=F, A=np.array(rows_A), b=np.array(rows_b),
                 B=np.array(rows_B), theta_lb=lb, theta_ub=ub, D=D, d=d,
                 theta_names=tuple(theta_names), z_names=tuple(z_names),

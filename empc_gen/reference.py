@@ -25,23 +25,28 @@ import numpy as np
 from empc_gen import bezier
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import TrajectoryError
-from empc_gen.spec import N_AXES
+from empc_gen.spec import AXES_3D, N_AXES
 
 _EDGE = 1e-12  # relative tolerance for "the horizon ends exactly on a segment boundary"
 
 
 @dataclass(frozen=True, eq=False)
 class Segment:
-    """One Bezier segment of the reference: control points (2, k + 1) over duration_s."""
+    """One Bezier segment of the reference: control points (n_axes, k + 1) over duration_s.
+
+    Two rows (x, y) for the paper's 2-D law, three (x, y, z; NED, z down) with the
+    altitude in the law.
+    """
 
     points: FloatArray
     duration_s: float
 
     def __post_init__(self) -> None:
         points = np.array(self.points, dtype=float)
-        if points.ndim != 2 or points.shape[0] != N_AXES or points.shape[1] < 1:
+        if points.ndim != 2 or points.shape[0] not in (N_AXES, AXES_3D) or points.shape[1] < 1:
             raise TrajectoryError(
-                f"segment points must have shape (2, k + 1) (x row, y row), got {points.shape}")
+                f"segment points must have shape (2, k + 1) (x row, y row) or (3, k + 1) "
+                f"(x, y, z rows), got {points.shape}")
         if not np.all(np.isfinite(points)):
             raise TrajectoryError("segment points must be finite")
         if not (np.isfinite(self.duration_s) and self.duration_s > 0):
@@ -64,6 +69,14 @@ class Trajectory:
     def __post_init__(self) -> None:
         if not self.segments:
             raise TrajectoryError("a trajectory needs at least one segment")
+        rows = {seg.points.shape[0] for seg in self.segments}
+        if len(rows) > 1:
+            raise TrajectoryError(f"every segment needs the same rows (axes), got {sorted(rows)}")
+
+    @property
+    def n_axes(self) -> int:
+        """The number of axes (rows) of every segment."""
+        return int(self.segments[0].points.shape[0])
 
     @classmethod
     def from_points(cls, segments: Sequence[tuple[FloatArray, float]]) -> Trajectory:
@@ -84,7 +97,7 @@ class Trajectory:
         """Return the velocity at the end of the last segment (before the hold)."""
         seg = self.segments[-1]
         if seg.degree == 0:
-            return np.zeros(N_AXES)
+            return np.zeros(self.n_axes)
         return np.asarray(seg.degree * (seg.points[:, -1] - seg.points[:, -2]) / seg.duration_s)
 
     def with_stop(self, decel_mps2: float) -> Trajectory:
@@ -107,7 +120,7 @@ class Trajectory:
         return Trajectory((*self.segments, Segment(stop, d)))
 
     def position(self, t: float) -> FloatArray:
-        """Return the reference position w(t), shape (2,), holding the end after t_f."""
+        """Return the reference position w(t), shape (n_axes,), holding the end after t_f."""
         if t < 0:
             raise TrajectoryError(f"reference queried at t = {t!r} s, before its start at 0 s")
         starts = self.starts_s
@@ -121,13 +134,13 @@ class Trajectory:
         """Return the order-th time derivative of w at t (zero after t_f, the end held)."""
         starts = self.starts_s
         if t >= starts[-1]:
-            return np.zeros(N_AXES)
+            return np.zeros(self.n_axes)
         k = int(np.searchsorted(starts, t, side="right") - 1)
         seg = self.segments[k]
         deriv = np.asarray(seg.points, dtype=float)
         for level in range(order):
             if deriv.shape[1] <= 1:
-                return np.zeros(N_AXES)
+                return np.zeros(self.n_axes)
             deriv = (seg.degree - level) * np.diff(deriv, axis=1) / seg.duration_s
         return np.asarray(bezier.evaluate(deriv, (t - starts[k]) / seg.duration_s))
 
@@ -141,7 +154,8 @@ class Trajectory:
         return k if t1 <= starts[k + 1] + tol else None
 
 
-def horizon_points(trajectory: Trajectory, t: float, horizon_s: float, degree: int) -> FloatArray:
+def horizon_points(trajectory: Trajectory, t: float, horizon_s: float, degree: int,
+                   fit: str = "least_squares") -> FloatArray:
     """Return Lam0, the degree-m reference control points over [t, t + T].
 
     Parameters
@@ -155,10 +169,15 @@ def horizon_points(trajectory: Trajectory, t: float, horizon_s: float, degree: i
     degree : int
         Reference degree m of the MPC.
 
+    fit : {"least_squares", "start_matched"}
+        Outside one segment: the L2-nearest Bezier (`least_squares_points`), or the one
+        that keeps the reference's position, velocity and acceleration at t and is
+        L2-nearest otherwise (`start_matched_points`).
+
     Returns
     -------
-    ndarray, shape (2, m + 1)
-        Eq. 20 inside one segment (of degree <= m), else the least-squares fit.
+    ndarray, shape (n_axes, m + 1)
+        Eq. 20 inside one segment (of degree <= m), else the fit.
     """
     if t < 0:
         raise TrajectoryError(f"reference queried at t = {t!r} s, before its start at 0 s")
@@ -169,7 +188,64 @@ def horizon_points(trajectory: Trajectory, t: float, horizon_s: float, degree: i
         a = (t - start) / seg.duration_s
         b = (t + horizon_s - start) / seg.duration_s
         return bezier.subcurve_points(bezier.elevate(seg.points, degree), a, b)
+    if fit == "start_matched":
+        return start_matched_points(trajectory, t, horizon_s, degree)
     return least_squares_points(trajectory, t, horizon_s, degree)
+
+
+def _projection(trajectory: Trajectory, t: float, horizon_s: float, degree: int) -> FloatArray:
+    """Return ``int_0^1 b(s) w(t + s T) ds`` per axis (b the Bernstein basis), (n_axes, m + 1).
+
+    Gauss-Legendre on each piece of the reference inside the horizon: exact, the pieces
+    being polynomials of degree at most the reference's.
+    """
+    starts = trajectory.starts_s
+    inner = [(s - t) / horizon_s for s in starts if t < s < t + horizon_s]
+    breaks = [0.0, *inner, 1.0]
+    max_degree = max(seg.degree for seg in trajectory.segments)
+    nodes, weights = np.polynomial.legendre.leggauss((degree + max_degree) // 2 + 1)
+    rhs = np.zeros((trajectory.n_axes, degree + 1))
+    V = bezier.weight_matrix(degree)
+    for lo, hi in itertools.pairwise(breaks):
+        s = lo + (hi - lo) * (nodes + 1) / 2
+        basis = np.vander(s, degree + 1, increasing=True) @ V          # (q, m + 1)
+        values = np.stack([trajectory.position(t + si * horizon_s) for si in s], axis=1)
+        rhs += (values * (weights * (hi - lo) / 2)) @ basis
+    return rhs
+
+
+START_MATCHED = 3  # position, velocity and acceleration at the window's start
+
+
+def start_matched_points(trajectory: Trajectory, t: float, horizon_s: float,
+                         degree: int) -> FloatArray:
+    """Return the degree-m Bezier over [t, t + T] that starts as the reference does.
+
+    Its first ``k = min(3, m + 1)`` control points give the reference's position,
+    velocity and acceleration at t (right derivatives: the segment that starts at t):
+    ``c0 = w``, ``c1 = c0 + T w' / m``, ``c2 = 2 c1 - c0 + T^2 w'' / (m (m - 1))``; the
+    others are the L2-nearest to the reference over the horizon given those, from the
+    Bernstein Gram matrix G: ``G_ff c_f = r_f - G_fk c_k``. A least-squares window fitted
+    across a boundary misses the acceleration at its start (10 % on a helix of cubic
+    arcs), which the law then tracks as an error; this one starts exact.
+    """
+    if t < 0:
+        raise TrajectoryError(f"reference queried at t = {t!r} s, before its start at 0 s")
+    m, T = degree, horizon_s
+    known = np.zeros((trajectory.n_axes, min(START_MATCHED, m + 1)))
+    known[:, 0] = trajectory.position(t)
+    if m >= 1:
+        known[:, 1] = known[:, 0] + T * trajectory.derivative(t, 1) / m
+    if m >= 2:
+        known[:, 2] = 2 * known[:, 1] - known[:, 0] + T**2 * trajectory.derivative(t, 2) / (
+            m * (m - 1))
+    k = known.shape[1]
+    if k == m + 1:
+        return known
+    gram = bezier.bernstein_gram(m)
+    rhs = _projection(trajectory, t, T, m)
+    free = np.linalg.solve(gram[k:, k:], (rhs[:, k:] - known @ gram[:k, k:]).T).T
+    return np.hstack([known, free])
 
 
 def least_squares_points(trajectory: Trajectory, t: float, horizon_s: float,
@@ -189,18 +265,7 @@ def least_squares_points(trajectory: Trajectory, t: float, horizon_s: float,
 
     Returns
     -------
-    ndarray, shape (2, m + 1)
+    ndarray, shape (n_axes, m + 1)
     """
-    starts = trajectory.starts_s
-    inner = [(s - t) / horizon_s for s in starts if t < s < t + horizon_s]
-    breaks = [0.0, *inner, 1.0]
-    max_degree = max(seg.degree for seg in trajectory.segments)
-    nodes, weights = np.polynomial.legendre.leggauss((degree + max_degree) // 2 + 1)
-    rhs = np.zeros((N_AXES, degree + 1))
-    V = bezier.weight_matrix(degree)
-    for lo, hi in itertools.pairwise(breaks):
-        s = lo + (hi - lo) * (nodes + 1) / 2
-        basis = np.vander(s, degree + 1, increasing=True) @ V          # (q, m + 1)
-        values = np.stack([trajectory.position(t + si * horizon_s) for si in s], axis=1)
-        rhs += (values * (weights * (hi - lo) / 2)) @ basis
+    rhs = _projection(trajectory, t, horizon_s, degree)
     return np.asarray(np.linalg.solve(bezier.bernstein_gram(degree), rhs.T).T)

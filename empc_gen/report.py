@@ -432,6 +432,25 @@ class TargetReport:
     instructions_missing: str | None = None
 
 
+@dataclass(frozen=True)
+class ThrustReport:
+    """A 3-D build's vehicle limits and what its acceleration box can ask of them (eq. 5).
+
+    ``thrust_min_n``, ``thrust_max_n`` and ``max_tilt_rad`` are the spec's ``[vehicle]``
+    limits; ``box_*`` the least and largest thrust and the largest tilt over the box
+    (`empc_gen.spec.thrust_envelope`), within the limits by validation.
+    """
+
+    mass_kg: float
+    gravity: float
+    thrust_min_n: float
+    thrust_max_n: float
+    max_tilt_rad: float
+    box_thrust_min_n: float
+    box_thrust_max_n: float
+    box_tilt_rad: float
+
+
 # ------------------------------------------------------------------------- the whole report
 
 
@@ -440,7 +459,8 @@ class ControllerReport:
     """Everything report.json states about one build (see the module docstring).
 
     ``fixed`` is set for ``real = "fixed"`` builds, ``target`` once the build was
-    measured for a target (`empc_gen.pipeline.generate` always measures it).
+    measured for a target (`empc_gen.pipeline.generate` always measures it), ``thrust``
+    for 3-D builds (a 2-D build's report.json is as it was).
     """
 
     name: str
@@ -469,6 +489,12 @@ class ControllerReport:
     disturbance: ObserverReport | None
     fixed: FixedReport | None = None
     target: TargetReport | None = None
+    thrust: ThrustReport | None = None
+
+    @property
+    def n_axes(self) -> int:
+        """Return the tracked axes: 3 with the altitude in the law (``thrust`` set), else 2."""
+        return 3 if self.thrust is not None else 2
 
     @property
     def table_bytes_total(self) -> int:

@@ -14,6 +14,8 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from empc_gen.errors import SpecError
 
 
@@ -46,10 +48,18 @@ class Constraints(StrEnum):
     HULL = "hull"                  # on the control points of x'': all of [0, T]
 
 
+class ReferenceFit(StrEnum):
+    """``[mpc] reference_fit``: the horizon's reference where it is not one segment's."""
+
+    LEAST_SQUARES = "least_squares"  # the L2-nearest degree-m Bezier
+    START_MATCHED = "start_matched"  # the reference's position, velocity, acceleration at t
+
+
 # The members compare equal to their strings (StrEnum), so "fixed" == RealType.FIXED.
 REAL_TYPES: tuple[str, ...] = tuple(RealType)
 ACCELERATION_COSTS: tuple[str, ...] = tuple(AccelerationCost)
 CONSTRAINTS: tuple[str, ...] = tuple(Constraints)
+REFERENCE_FITS: tuple[str, ...] = tuple(ReferenceFit)
 _C_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _C_KEYWORDS = frozenset({
     "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
@@ -65,14 +75,29 @@ _C_HEADERS = frozenset({
 })
 MAX_THETA_BOX_M = 1e5    # beyond ~100 km the QP oracle's and the LPs' conditioning fail
 N_AXES = 2  # the paper's outputs y = [x, y]
+AXES_3D = 3  # with the altitude in the law: y = [x, y, z] (NED, z down)
+AXIS_NAMES = "xyz"
 
 
 @dataclass(frozen=True)
 class Vehicle:
-    """Vehicle constants used by the flatness map (eq. 5) and the simulation."""
+    """Vehicle constants used by the flatness map (eq. 5) and the simulation.
+
+    Attributes
+    ----------
+    mass_kg, gravity : float
+        The mass (kg) and the gravitational acceleration (m/s^2).
+    thrust_min_n, thrust_max_n : float or None
+        The collective thrust's range (N); with three axes only.
+    max_tilt_rad : float or None
+        The largest tilt of the thrust from the vertical (rad); with three axes only.
+    """
 
     mass_kg: float
     gravity: float
+    thrust_min_n: float | None = None
+    thrust_max_n: float | None = None
+    max_tilt_rad: float | None = None
 
 
 @dataclass(frozen=True)
@@ -91,7 +116,8 @@ class MPCSpec:
         Number s of evenly spaced times on [0, T], ends included, where the
         acceleration limits are imposed (eq. 27-28).
     P, Q, R : tuple of float
-        Per-axis terminal, tracking and acceleration weights (diagonals).
+        Per-axis terminal, tracking and acceleration weights (diagonals): x, y, and z
+        with three axes.
     accel_min, accel_max : tuple of float
         Per-axis bounds in m/s^2 on the commanded acceleration (the planned x'' less the
         disturbance estimate, where there is one).
@@ -103,19 +129,31 @@ class MPCSpec:
         Where the bounds apply: at the s check times (eq. 27-28), or on the control points
         of the acceleration Bezier (degree n - 2), which by the convex hull property
         bounds it at every t in [0, T]; ``check_points`` is then unused.
+    reference_fit : {"least_squares", "start_matched"}
+        The horizon's reference control points where the horizon is not inside one
+        segment (across a boundary or the end): the L2-nearest degree-m Bezier, or the
+        one that keeps the reference's position, velocity and acceleration at its start
+        and is L2-nearest otherwise (`empc_gen.reference.horizon_points`; the C's
+        ``<name>_reference_window`` computes the same).
     """
 
     horizon_s: float
     degree: int
     reference_degree: int
     check_points: int
-    P: tuple[float, float]
-    Q: tuple[float, float]
-    R: tuple[float, float]
-    accel_min: tuple[float, float]
-    accel_max: tuple[float, float]
+    P: tuple[float, ...]
+    Q: tuple[float, ...]
+    R: tuple[float, ...]
+    accel_min: tuple[float, ...]
+    accel_max: tuple[float, ...]
     acceleration_cost: AccelerationCost = AccelerationCost.ABSOLUTE
     constraints: Constraints = Constraints.CHECK_POINTS
+    reference_fit: ReferenceFit = ReferenceFit.LEAST_SQUARES
+
+    @property
+    def n_axes(self) -> int:
+        """Return the number of tracked axes: 2 (x, y; the paper's) or 3 (x, y, z)."""
+        return len(self.P)
 
     @property
     def check_times_s(self) -> tuple[float, ...]:
@@ -141,7 +179,7 @@ class Disturbance:
         The estimator's bandwidth.
     """
 
-    bound_mps2: tuple[float, float]
+    bound_mps2: tuple[float, ...]
     bandwidth_hz: float
 
 
@@ -233,6 +271,11 @@ class Spec:
     solver: SolverSpec = SolverSpec()
     disturbance: Disturbance | None = None
 
+    @property
+    def n_axes(self) -> int:
+        """Return the number of tracked axes, 2 or 3 (`MPCSpec.n_axes`)."""
+        return self.mpc.n_axes
+
 
 class _Table:
     """One TOML table being read: remembers which keys were used to refuse unknown ones."""
@@ -288,14 +331,16 @@ class _Table:
             raise self.fail(key, f"must be <= {maximum} ({why_max}), got {value!r}")
         return value
 
-    def pair(self, key: str, *, positive: bool = False) -> tuple[float, float]:
+    def axes(self, key: str, *, positive: bool = False, count: int | None = None,
+             why: str = "") -> tuple[float, ...]:
+        """Read a per-axis list: 2 numbers (x, y) or 3 (x, y, z); ``count`` (``why``) if given."""
         value = self.required(key)
+        wanted = (f"{count} numbers ({', '.join(AXIS_NAMES[:count])}){why}" if count is not None
+                  else f"{N_AXES} numbers (x, y) or {AXES_3D} (x, y, z)")
         if not isinstance(value, list):
-            raise self.fail(key, f"expected a list of {N_AXES} numbers (x, y), got {value!r}")
-        if len(value) != N_AXES:
-            raise self.fail(
-                key, f"expected {N_AXES} numbers (x, y), got {len(value)}: {value!r}"
-            )
+            raise self.fail(key, f"expected a list of {wanted}, got {value!r}")
+        if len(value) not in ((count,) if count is not None else (N_AXES, AXES_3D)):
+            raise self.fail(key, f"expected {wanted}, got {len(value)}: {value!r}")
         out = []
         for item in value:
             if isinstance(item, bool) or not isinstance(item, int | float):
@@ -305,7 +350,7 @@ class _Table:
             if positive and item <= 0:
                 raise self.fail(key, f"every entry must be > 0, got {value!r}")
             out.append(float(item))
-        return (out[0], out[1])
+        return tuple(out)
 
     def string(self, key: str) -> str:
         value = self.required(key)
@@ -355,13 +400,13 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
     if name in _C_HEADERS:
         raise top.fail("name", f"{name}.h would hide the standard header <{name}.h>; "
                        f"choose another name, got {name!r}")
-    vt = top.table("vehicle")
-    vehicle = Vehicle(mass_kg=vt.number("mass_kg", positive=True),
-                      gravity=vt.number("gravity", positive=True))
-    vt.finish()
     mpc = _mpc(top.table("mpc"))
+    vehicle = _vehicle(top.table("vehicle"), mpc)
     domain = _domain(top.table("domain"))
     codegen = _codegen(top.table("codegen"))
+    if mpc.n_axes == AXES_3D and codegen.real == RealType.FIXED:
+        raise SpecError(f"{source}: [codegen] real: \"fixed\" is not available with three axes "
+                        f"yet (its eq. 5 is the level-altitude CORDIC); use float32 or float64")
     disturbance = (_disturbance(top.table("disturbance"), mpc, codegen)
                    if "disturbance" in top.data else None)
     solver = _solver(top.table("solver")) if "solver" in top.data else SolverSpec()
@@ -391,6 +436,11 @@ def _mpc(mt: _Table) -> MPCSpec:
     if acceleration_cost not in ACCELERATION_COSTS:
         raise mt.fail("acceleration_cost", f"must be one of {', '.join(ACCELERATION_COSTS)}; "
                       f"got {acceleration_cost!r}")
+    reference_fit = (mt.string("reference_fit") if "reference_fit" in mt.data
+                     else "least_squares")
+    if reference_fit not in REFERENCE_FITS:
+        raise mt.fail("reference_fit", f"must be one of {', '.join(REFERENCE_FITS)}; got "
+                      f"{reference_fit!r}")
     if constraints == "hull" and "check_points" not in mt.data:
         check_points = 2  # unused: the hull's n - 1 control points are the checks
     else:
@@ -398,27 +448,112 @@ def _mpc(mt: _Table) -> MPCSpec:
             "check_points", minimum=2, why="evenly spaced on [0, T] with both ends included",
             maximum=40,
         )
-    weights = {key: mt.pair(key, positive=True) for key in ("P", "Q", "R")}
-    accel_min = mt.pair("accel_min")
-    accel_max = mt.pair("accel_max")
+    n_axes = len(mt.axes("P", positive=True))  # P sets the axes; the other lists follow
+    as_p = " as [mpc] P has"
+    weights = {key: mt.axes(key, positive=True, count=n_axes, why=as_p) for key in "PQR"}
+    accel_min = mt.axes("accel_min", count=n_axes, why=as_p)
+    accel_max = mt.axes("accel_max", count=n_axes, why=as_p)
     for axis, (lo, hi) in enumerate(zip(accel_min, accel_max, strict=True)):
         if lo >= hi:
             raise mt.fail(
                 "accel_min",
-                f"must be < accel_max on every axis; axis {'xy'[axis]}: {lo!r} >= {hi!r}",
+                f"must be < accel_max on every axis; axis {AXIS_NAMES[axis]}: {lo!r} >= {hi!r}",
             )
         if not lo < 0.0 < hi:
             raise mt.fail(
                 "accel_min" if lo >= 0 else "accel_max",
                 f"zero acceleration (hover, the safe command) must lie strictly inside the "
-                f"bounds; axis {'xy'[axis]}: [{lo!r}, {hi!r}]",
+                f"bounds; axis {AXIS_NAMES[axis]}: [{lo!r}, {hi!r}]",
             )
     mt.finish()
     return MPCSpec(horizon_s=horizon_s, degree=degree, reference_degree=reference_degree,
                    check_points=check_points, P=weights["P"], Q=weights["Q"], R=weights["R"],
                    accel_min=accel_min, accel_max=accel_max,
                    acceleration_cost=AccelerationCost(acceleration_cost),
-                   constraints=Constraints(constraints))
+                   constraints=Constraints(constraints),
+                   reference_fit=ReferenceFit(reference_fit))
+
+
+_THRUST_FIELDS = ("thrust_min_n", "thrust_max_n", "max_tilt_rad")
+
+
+def _vehicle(vt: _Table, mpc: MPCSpec) -> Vehicle:
+    """Validate ``[vehicle]``; with three axes, the thrust range and tilt against the box."""
+    mass, gravity = vt.number("mass_kg", positive=True), vt.number("gravity", positive=True)
+    if mpc.n_axes == N_AXES:
+        for key in _THRUST_FIELDS:
+            if key in vt.data:
+                raise vt.fail(key, "only with three axes ([mpc] lists of 3: x, y, z): the 2-D "
+                              "law leaves the altitude and the thrust to the vehicle")
+        vt.finish()
+        return Vehicle(mass_kg=mass, gravity=gravity)
+    thrust_min = vt.number("thrust_min_n", minimum=0.0, why_min="a thrust")
+    thrust_max = vt.number("thrust_max_n", positive=True)
+    tilt = vt.number("max_tilt_rad", positive=True, maximum=1.5,
+                     why="the thrust must keep lifting: less than pi/2 from the vertical")
+    vt.finish()
+    vehicle = Vehicle(mass_kg=mass, gravity=gravity, thrust_min_n=thrust_min,
+                      thrust_max_n=thrust_max, max_tilt_rad=tilt)
+    envelope = thrust_envelope(vehicle, mpc)
+    box = f"accel_min {list(mpc.accel_min)}, accel_max {list(mpc.accel_max)}"
+    if not thrust_min < mass * gravity < thrust_max:
+        raise vt.fail("thrust_min_n" if thrust_min >= mass * gravity else "thrust_max_n",
+                      f"the hover thrust m g = {mass * gravity:.6g} N must lie strictly inside "
+                      f"[{thrust_min!r}, {thrust_max!r}]")
+    if envelope.thrust_max_n > thrust_max:
+        raise vt.fail("thrust_max_n", f"the acceleration box ({box}) asks for up to "
+                      f"{envelope.thrust_max_n:.6g} N > {thrust_max!r} N; narrow [mpc] "
+                      f"accel_min/accel_max or raise it")
+    if envelope.thrust_min_n < thrust_min:
+        raise vt.fail("thrust_min_n", f"the acceleration box ({box}) asks for down to "
+                      f"{envelope.thrust_min_n:.6g} N < {thrust_min!r} N; lower [mpc] "
+                      f"accel_max z or lower it")
+    if envelope.tilt_rad > tilt:
+        raise vt.fail("max_tilt_rad", f"the acceleration box ({box}) asks for a tilt of up to "
+                      f"{envelope.tilt_rad:.6g} rad > {tilt!r}; narrow [mpc] accel_min/accel_max "
+                      f"x, y or raise it")
+    return vehicle
+
+
+@dataclass(frozen=True)
+class ThrustEnvelope:
+    """The thrust and tilt that the commands of a 3-D acceleration box can ask for.
+
+    Attributes
+    ----------
+    thrust_min_n, thrust_max_n : float
+        The least and the largest ``m |g e3 - u|`` over the box (N).
+    tilt_rad : float
+        The largest angle between ``g e3 - u`` and the vertical over the box (rad).
+    """
+
+    thrust_min_n: float
+    thrust_max_n: float
+    tilt_rad: float
+
+
+def thrust_envelope(vehicle: Vehicle, mpc: MPCSpec) -> ThrustEnvelope:
+    """Return the thrust range and largest tilt that commands u in the box ask for (eq. 5).
+
+    The thrust ``m |g e3 - u|`` is a convex function of u, so its largest value over the
+    box is at a corner and its least at the box's point nearest ``g e3``; the tilt
+    ``atan(|u_xy| / (g - u_z))`` grows with ``|u_xy|`` and with ``u_z``, so its largest
+    value is at a corner too (infinite where ``u_z >= g``: no upward thrust).
+    """
+    lo, hi, g, m = np.array(mpc.accel_min), np.array(mpc.accel_max), vehicle.gravity, \
+        vehicle.mass_kg
+    gravity = np.array([0.0, 0.0, g])
+    corners = np.array(np.meshgrid(*zip(lo, hi, strict=True), indexing="ij")).reshape(3, -1).T
+    nearest = np.clip(gravity, lo, hi)
+    vertical = g - corners[:, 2]
+    with np.errstate(over="ignore"):  # a box of 1e300 m/s^2 asks for an infinite thrust
+        horizontal = np.hypot(corners[:, 0], corners[:, 1])
+        tilt = np.where(vertical > 0, np.arctan2(horizontal, np.maximum(vertical, 1e-300)),
+                        np.inf)
+        return ThrustEnvelope(thrust_min_n=float(m * np.linalg.norm(gravity - nearest)),
+                              thrust_max_n=float(m * np.max(np.linalg.norm(gravity - corners,
+                                                                           axis=1))),
+                              tilt_rad=float(np.max(tilt)))
 
 
 def _domain(dt: _Table) -> Domain:
@@ -458,13 +593,13 @@ def _codegen(ct: _Table) -> Codegen:
 
 def _disturbance(dst: _Table, mpc: MPCSpec, codegen: Codegen) -> Disturbance:
     """Validate ``[disturbance]``: the bound inside the command's box, the bandwidth."""
-    bound = dst.pair("bound_mps2", positive=True)
+    bound = dst.axes("bound_mps2", positive=True, count=mpc.n_axes, why=" as [mpc] P has")
     for axis, b in enumerate(bound):
         lo, hi = mpc.accel_min[axis], mpc.accel_max[axis]
         if not b < min(-lo, hi):
             raise dst.fail("bound_mps2", f"the command -d that cancels a disturbance up to "
                            f"the bound must lie strictly inside [accel_min, accel_max]; "
-                           f"axis {'xy'[axis]}: bound {b!r} with [{lo!r}, {hi!r}]")
+                           f"axis {AXIS_NAMES[axis]}: bound {b!r} with [{lo!r}, {hi!r}]")
     bandwidth = dst.number("bandwidth_hz", positive=True)
     if bandwidth > codegen.rate_hz / 10.0:
         raise dst.fail("bandwidth_hz", f"must be <= rate_hz / 10 = {codegen.rate_hz / 10:g} "

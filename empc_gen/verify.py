@@ -201,12 +201,13 @@ def realistic_thetas(spec: Spec, mpqp: MPQP, count: int,
     speed = min(REALISTIC_SPEED_MPS, spec.domain.theta_box / (10.0 * T))
     offset = min(REALISTIC_OFFSET_M, spec.domain.theta_box / 100.0)
     out: list[FloatArray] = []
+    n_axes = spec.n_axes
     for _ in range(1000 * count):
-        position = rng.uniform(-box, box, size=2)
-        velocity = rng.uniform(-speed, speed, size=2)
+        position = rng.uniform(-box, box, size=n_axes)
+        velocity = rng.uniform(-speed, speed, size=n_axes)
         ramp = np.arange(m + 1) / max(m, 1) * T
         ref = (position[:, None] + velocity[:, None] * ramp[None, :]
-               + rng.normal(scale=offset, size=(2, m + 1)))
+               + rng.normal(scale=offset, size=(n_axes, m + 1)))
         theta = theta_from(np.concatenate([position, velocity]), ref, spec)
         if mpqp.in_domain(theta):
             out.append(theta)

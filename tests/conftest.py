@@ -56,6 +56,25 @@ def variant(codegen: dict[str, Any] | None = None, name: str = "empc", **mpc: An
     return parse_spec(data, source="variant")
 
 
+HELIX_TOML = PAPER_TOML.parent / "helix.toml"
+
+
+def helix_dict() -> dict[str, Any]:
+    """Return the 3-D example (examples/helix.toml) as a fresh TOML dictionary."""
+    return tomllib.loads(HELIX_TOML.read_text())
+
+
+def spec_3d(codegen: dict[str, Any] | None = None, vehicle: dict[str, Any] | None = None,
+            **mpc: Any) -> Spec:
+    """Return the 3-D example's spec with some [mpc], [codegen] or [vehicle] fields replaced."""
+    data = helix_dict()
+    data["name"] = "empc"
+    data["mpc"].update(mpc)
+    data["codegen"].update(codegen or {})
+    data["vehicle"].update(vehicle or {})
+    return parse_spec(data, source="spec_3d")
+
+
 SLOW = pytest.mark.slow
 
 

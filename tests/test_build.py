@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO, VARIANT_SPECS, case, daqp_solve, solved, variant
+from conftest import REPO, VARIANT_SPECS, case, daqp_solve, solved, spec_3d, variant
 from empc_gen.bezier import bernstein_gram
 from empc_gen.build import load
 from empc_gen.emit import render_files
@@ -22,7 +22,9 @@ from empc_gen.tree import SearchTree, build_tree
 from empc_gen.verify import realistic_thetas, uniform_thetas
 
 U32, U64 = 2.0**-24, 2.0**-53
-SPECS = {"paper": {}, **VARIANT_SPECS}
+SPECS = {"paper": {}, **VARIANT_SPECS,
+         # m = 2: the start-matched window holds every control point (none is fitted)
+         "n5_m2_start": {**VARIANT_SPECS["n5_m2"], "reference_fit": "start_matched"}}
 
 
 def make(tmp_path: Path, spec: Spec) -> tuple[Solution, SearchTree, Path]:
@@ -32,12 +34,13 @@ def make(tmp_path: Path, spec: Spec) -> tuple[Solution, SearchTree, Path]:
     return solution, tree, write_directory(render_files(tree, spec), tmp_path / spec.name)
 
 
-@pytest.fixture(scope="module", params=[case((s, r), fast=(s, r) == ("paper", "float32"),
-                                              id=f"{s}-{r}")
-                                         for s in SPECS for r in ("float64", "float32")])
+@pytest.fixture(scope="module", params=[
+    case((s, r), fast=(s, r) in {("paper", "float32"), ("helix", "float32")}, id=f"{s}-{r}")
+    for s in [*SPECS, "helix"] for r in ("float64", "float32")])
 def compiled(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
     name, real = request.param
-    spec = variant(codegen={"real": real}, **SPECS[name])
+    spec = (spec_3d(codegen={"real": real}) if name == "helix"
+            else variant(codegen={"real": real}, **SPECS[name]))
     solution, tree, out = make(tmp_path_factory.mktemp(f"{name}_{real}"), spec)
     return spec, solution, tree, load(out)
 
@@ -79,16 +82,21 @@ def rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 
 def test_step_attitude_and_thrust_reproduce_the_acceleration(compiled) -> None:
-    """eq. 1a in the frame of eq. 5 (z down, thrust along -z body): m a = m g e3 - u R e3."""
-    spec, solution, tree, ctl = compiled
+    """eq. 1a in the frame of eq. 5 (z down, thrust along -z body): m a = m g e3 - u R e3,
+    with a = (ux, uy, 0) in 2-D and a = u in 3-D; there the quaternion is R itself (as
+    scipy reads it) and the thrust and tilt stay within the [vehicle] limits."""
+    from scipy.spatial.transform import Rotation
+
+    spec, _, tree, ctl = compiled
     rng = np.random.default_rng(4)
-    m, g = spec.vehicle.mass_kg, spec.vehicle.gravity
+    m, g, n_axes = spec.vehicle.mass_kg, spec.vehicle.gravity, spec.n_axes
     tol = 1e-4 if spec.codegen.real == "float32" else 1e-10
     u = U32 if spec.codegen.real == "float32" else U64
     for _ in range(300):
-        position, velocity = rng.uniform(-500, 500, 2), rng.uniform(-8, 8, 2)
-        reference = (position[:, None] + rng.normal(scale=20, size=(2, 4 if len(
-            solution.mpqp.theta_lb) == 12 else spec.mpc.reference_degree + 1)))
+        ctl.init()  # the first step after init forms theta with d = 0 (no estimate yet)
+        position, velocity = rng.uniform(-500, 500, n_axes), rng.uniform(-8, 8, n_axes)
+        reference = (position[:, None] + rng.normal(scale=20, size=(
+            n_axes, spec.mpc.reference_degree + 1)))
         yaw = rng.uniform(-np.pi, np.pi)
         command = ctl.step(position, velocity, yaw, reference)
         assert command.status == 0
@@ -99,24 +107,40 @@ def test_step_attitude_and_thrust_reproduce_the_acceleration(compiled) -> None:
         assert np.all(np.abs(command.accel - accel) <= 20 * bound + 1e-4 * (u == U32))
         assert np.all(command.accel >= np.array(spec.mpc.accel_min) - tol)
         assert np.all(command.accel <= np.array(spec.mpc.accel_max) + tol)
-        force = m * g * np.array([0, 0, 1]) - command.thrust * rotation(
-            command.roll, command.pitch, yaw) @ np.array([0, 0, 1])
-        assert np.allclose(force / m, [command.accel[0], command.accel[1], 0], atol=tol * 10)
+        R = rotation(command.roll, command.pitch, yaw)
+        force = m * g * np.array([0, 0, 1]) - command.thrust * R @ np.array([0, 0, 1])
+        accel = command.accel if n_axes == 3 else [command.accel[0], command.accel[1], 0]
+        assert np.allclose(force / m, accel, atol=tol * 10)
+        if n_axes == 3:
+            q = command.quaternion
+            assert abs(np.linalg.norm(q) - 1.0) <= 10 * tol
+            assert np.allclose(Rotation.from_quat([*q[1:], q[0]]).as_matrix(), R, atol=10 * tol)
+            assert spec.vehicle.thrust_min_n - tol <= command.thrust <= (
+                spec.vehicle.thrust_max_n + tol)
+            tilt = np.arccos(np.clip(R[2, 2], -1, 1))
+            assert tilt <= spec.vehicle.max_tilt_rad + tol
 
 
 def test_bad_input_gets_a_status_and_a_safe_output(compiled) -> None:
     spec, solution, _, ctl = compiled
     n = solution.mpqp.n_theta
-    m, g = spec.vehicle.mass_kg, spec.vehicle.gravity
+    m, g, n_axes = spec.vehicle.mass_kg, spec.vehicle.gravity, spec.n_axes
+    zero, n_ref = np.zeros(n_axes), n_axes * (spec.mpc.reference_degree + 1)
     for bad in (np.nan, np.inf, -np.inf):
         theta = np.zeros(n)
         theta[1] = bad
         assert ctl.solve(theta) == (-1, pytest.approx(np.zeros(solution.mpqp.n_z)))
-        command = ctl.step([0, 0], [bad, 0], 0.0, np.zeros(n - 4))
+        command = ctl.step(zero, np.r_[bad, zero[1:]], 0.7, np.zeros(n_ref))
         assert command.status == -1
         assert (command.roll, command.pitch) == (0.0, 0.0)
         assert command.thrust == pytest.approx(m * g)
-        assert ctl.step([0, 0], [0, 0], bad, np.zeros(n - 4)).status == -1
+        assert np.all(command.accel == 0)
+        if n_axes == 3:  # level at the yaw given, or the identity without one
+            assert np.allclose(command.quaternion, [np.cos(0.35), 0, 0, np.sin(0.35)])
+        command = ctl.step(zero, zero, bad, np.zeros(n_ref))
+        assert command.status == -1
+        if n_axes == 3:
+            assert command.quaternion.tolist() == [1.0, 0.0, 0.0, 0.0]
     far = np.zeros(n)
     far[0] = 2 * spec.domain.theta_box
     status, z = ctl.solve(far)
@@ -243,9 +267,10 @@ def test_controller_refuses_a_non_build_directory(tmp_path: Path) -> None:
         load(out)
 
 
-def random_segments(rng: np.random.Generator, degree: int) -> list[tuple[np.ndarray, float]]:
+def random_segments(rng: np.random.Generator, degree: int,
+                    rows: int = 2) -> list[tuple[np.ndarray, float]]:
     """1-5 segments of degree 0..degree, points in +-50 m, durations 0.3-6 s."""
-    return [(rng.uniform(-50, 50, (2, int(rng.integers(1, degree + 2)))),
+    return [(rng.uniform(-50, 50, (rows, int(rng.integers(1, degree + 2)))),
              float(rng.uniform(0.3, 6.0))) for _ in range(int(rng.integers(1, 6)))]
 
 
@@ -262,22 +287,26 @@ def test_reference_window_equals_horizon_points(compiled) -> None:
     spec, _, _, ctl = compiled
     u = U32 if spec.codegen.real == "float32" else U64
     cast = (lambda x: np.asarray(x, dtype=np.float32).astype(float)) if u == U32 else np.asarray
-    horizon, m = spec.mpc.horizon_s, spec.mpc.reference_degree
+    horizon, m, fit = spec.mpc.horizon_s, spec.mpc.reference_degree, spec.mpc.reference_fit
     kappa = float(np.abs(np.linalg.inv(bernstein_gram(m))).sum(axis=1).max())
     rng = np.random.default_rng(20)
     crossed = inside = 0
     for _ in range(150):
-        segments = [(cast(p), float(cast(d))) for p, d in random_segments(rng, m)]
+        segments = [(cast(p), float(cast(d))) for p, d in random_segments(rng, m, spec.n_axes)]
         trajectory = Trajectory.from_points(segments)
         speed = max(float(np.abs((p.shape[1] - 1) * np.diff(p, axis=1) / d).max())
                     if p.shape[1] > 1 else 0.0 for p, d in segments)
         size = max(float(np.abs(p).max()) for p, _ in segments)
         scale = 128 * u * (kappa * size + speed * (trajectory.duration_s + horizon))
+        # A start-matched window takes the derivatives of the segment holding t: at a
+        # boundary of these (discontinuous) segments, the side is the C's accumulated
+        # time against Python's; just after it, both agree.
+        edge = 1e-6 if fit == "start_matched" else 0.0
         times = [*rng.uniform(0, trajectory.duration_s + 2 * horizon, 6),
-                 *trajectory.starts_s, *(trajectory.starts_s[1:] - horizon)]
+                 *(trajectory.starts_s + edge), *(trajectory.starts_s[1:] - horizon)]
         for t in cast([t for t in times if t >= 0]):
             t = float(t)
-            expected = horizon_points(trajectory, t, horizon, m).reshape(-1)
+            expected = horizon_points(trajectory, t, horizon, m, fit).reshape(-1)
             status, got = ctl.reference_window(segments, t)
             assert status == 0
             assert np.abs(got - expected).max() <= scale, (t, got - expected)
@@ -290,16 +319,18 @@ def test_reference_window_equals_horizon_points(compiled) -> None:
 
 def test_reference_window_refuses_bad_segments(compiled) -> None:
     spec, _, _, ctl = compiled
-    m = spec.mpc.reference_degree
-    line = (np.array([[0.0, 10.0], [0.0, 5.0]]), 4.0)
+    m, rows = spec.mpc.reference_degree, spec.n_axes
+    line = (np.array([[0.0, 10.0], [0.0, 5.0], [-3.0, -4.0]][:rows]), 4.0)
+    infinite = np.zeros((rows, 2))
+    infinite[rows - 1, 1] = np.inf  # the last row: z in 3-D
     assert ctl.reference_window([line], 1.0)[0] == 0
     cases = {
         "no segments": ([], 0.0, -4),
-        "degree above m": ([(np.zeros((2, m + 2)), 1.0)], 0.0, -4),
-        "zero duration": ([line, (np.zeros((2, 2)), 0.0)], 0.0, -4),
+        "degree above m": ([(np.zeros((rows, m + 2)), 1.0)], 0.0, -4),
+        "zero duration": ([line, (np.zeros((rows, 2)), 0.0)], 0.0, -4),
         "negative time": ([line], -0.5, -4),
         "NaN time": ([line], float("nan"), -1),
-        "infinite point": ([(np.array([[0.0, np.inf], [0.0, 0.0]]), 1.0)], 0.0, -1),
+        "infinite point": ([(infinite, 1.0)], 0.0, -1),
     }
     for what, (segments, t, code) in cases.items():
         status, reference = ctl.reference_window(segments, t)

@@ -76,38 +76,52 @@ def test_the_step_state_machine() -> None:
     assert status == STATUS_NONFINITE          # a NaN yaw: refused before the law
 
 
-@pytest.mark.parametrize("delay", [0, case(2, fast=False)])
-def test_the_compiled_step_is_its_python_twin(tmp_path: Path, delay: int) -> None:
-    """float64 C against StepLogic over 200 ticks of a drifting measurement: the same
-    commands, estimates and history to 1e-12 (two implementations of one state machine)."""
+@pytest.mark.parametrize(("example", "delay"), [
+    ("paper_offset_free", 0), case("paper_offset_free", 2, fast=False), ("helix", 0),
+    case("helix", 1, fast=False)])
+def test_the_compiled_step_is_its_python_twin(tmp_path: Path, example: str, delay: int) -> None:
+    """float64 C against StepLogic over 200 ticks of a drifting measurement, with NaN and
+    far inputs mid-flight: the same statuses, commands, estimates and history to 1e-12
+    (two implementations of one state machine), in 2-D and 3-D."""
     import tomllib
 
-    from conftest import dump_toml, solved
+    from conftest import REPO, dump_toml, solved
     from empc_gen.build import load
     from empc_gen.emit import render_files
     from empc_gen.outdir import write_directory
     from empc_gen.tree import build_tree
 
-    data = tomllib.loads(OFFSET_FREE_TOML.read_text())
+    data = tomllib.loads((REPO / "examples" / f"{example}.toml").read_text())
     data["codegen"].update(real="float64", measurement_delay_ticks=delay)
     (tmp_path / "s.toml").write_text(dump_toml(data))
     spec = load_spec(tmp_path / "s.toml")
+    n, n_ref = spec.n_axes, spec.mpc.reference_degree + 1
     tree = build_tree(solved(spec), spec)
     ctl = load(write_directory(render_files(tree, spec), tmp_path / "c"))
     twin = estimator.StepLogic(spec, tree.first_move)
     rng = np.random.default_rng(4)
-    p, v = np.array([3.0, -2.0]), np.array([1.0, 0.5])
-    for _ in range(200):
-        v = v + rng.normal(0, 0.05, 2)
+    p, v = np.array([3.0, -2.0, -10.0][:n]), np.array([1.0, 0.5, -0.3][:n])
+    statuses = set()
+    for tick in range(200):
+        v = v + rng.normal(0, 0.05, n)
         p = p + 0.02 * v
-        reference = np.repeat(p, 4) + np.tile(np.arange(4.0), 2) + rng.normal(0, 0.2, 8)
-        command = ctl.step(p, v, 0.1, reference)
-        status, u = twin.step(p, v, 0.1, reference)
+        reference = (np.repeat(p, n_ref) + np.tile(np.arange(float(n_ref)), n)
+                     + rng.normal(0, 0.2, n * n_ref))
+        position, velocity = p.copy(), v.copy()
+        if tick in (60, 61):
+            velocity[n - 1] = np.nan                      # a NaN measurement, twice
+        if tick == 120:
+            position[0] = 5 * spec.domain.theta_box       # far outside the domain
+        command = ctl.step(position, velocity, 0.1, reference)
+        status, u = twin.step(position, velocity, 0.1, reference)
         state = ctl.state()
-        assert command.status == status == STATUS_OK
+        statuses.add(status)
+        assert command.status == status
         assert np.allclose(command.accel, u, rtol=0, atol=1e-12)
         assert np.allclose(state.disturbance, twin.state.disturbance, rtol=0, atol=1e-12)
         assert np.allclose(state.earlier, twin.state.earlier, rtol=0, atol=1e-12)
+        assert state.primed == twin.state.primed
+    assert statuses == {STATUS_OK, STATUS_NONFINITE, STATUS_DOMAIN}
 
 
 def test_offset_free_step_failure_keeps_the_estimate(tmp_path: Path) -> None:

@@ -309,3 +309,56 @@ def test_a_flight_to_the_edge_of_the_domain_flies_and_a_real_mismatch_stops(
     outside = Watched(lambda theta: (-2, np.zeros(2)))  # "out of the domain" at the start
     with pytest.raises(SimulationError, match="C status 0, Python -2"):
         fly(spec, scenario, controller, outside, duration_s=1.0)
+
+
+@pytest.fixture(scope="module")
+def helix_flight(tmp_path_factory: pytest.TempPathFactory):
+    from conftest import HELIX_TOML
+
+    spec, scenario = load_spec(HELIX_TOML), load_scenario(HELIX_TOML)
+    tree = build_tree(solved(spec), spec)
+    out = write_directory(render_files(tree, spec), tmp_path_factory.mktemp("c3") / "c")
+    log = fly(spec, scenario, load(out), tree, duration_s=12.0)
+    return spec, scenario, log
+
+
+def test_3d_flight_closes_the_altitude_through_the_law(helix_flight) -> None:
+    """The climbing helix for 12 s on the builtin plant, flown with the C's thrust (no
+    altitude loop): the Python law agrees every tick (LawCheck), the vehicle converges
+    onto the climbing reference in all three axes, and thrust and tilt stay within the
+    spec's limits."""
+    spec, scenario, log = helix_flight
+    figures = metrics(log, spec, scenario)
+    assert figures["status_counts"] == {"0": figures["ticks"]}
+    assert figures["initial_offset_m"] == pytest.approx(5.0)
+    assert figures["settle_time_s"] is not None and figures["settle_time_s"] <= 6.0
+    t, error = log.array("t"), np.hypot(np.hypot(log.array("x") - log.array("ref_x"),
+                                                 log.array("y") - log.array("ref_y")),
+                                        log.array("z") - log.array("ref_z"))
+    assert error[t >= 8.0].max() <= 0.05
+    climbed = log.array("z")[0] - log.array("z")[-1]
+    assert climbed == pytest.approx(12.0, abs=0.1)   # 1 m/s up, z down
+    assert spec.vehicle.thrust_min_n <= log.array("thrust_cmd").min()
+    assert log.array("thrust_cmd").max() <= spec.vehicle.thrust_max_n
+    assert log.array("tilt_cmd").max() <= spec.vehicle.max_tilt_rad
+    assert figures["max_vertical_error_m"] <= 0.5
+    assert np.all(log.array("c_python_accel_diff") <= 1e-3)
+
+
+def test_the_paper_scenario_flown_by_a_3d_law_holds_the_altitude(tmp_path: Path) -> None:
+    """2-row segments under a 3-D law: the reference's z row is -altitude_m, held by the
+    law's thrust; the horizontal flight is the paper's."""
+    from conftest import helix_dict
+
+    data = paper_dict()
+    helix = helix_dict()
+    data["vehicle"] = helix["vehicle"]
+    for key in ("P", "Q", "R", "accel_min", "accel_max"):
+        data["mpc"][key] = [*data["mpc"][key], helix["mpc"][key][2]]
+    spec, scenario = parse_spec(data), parse_scenario(data)
+    tree = build_tree(solved(spec), spec)
+    log = fly(spec, scenario, load(write_directory(render_files(tree, spec), tmp_path / "c")),
+              tree, duration_s=10.0)
+    assert np.allclose(log.array("ref_z"), -10.0, rtol=0, atol=1e-12)
+    assert np.abs(log.array("z") + 10.0).max() <= 0.02
+    assert np.all(log.array("status") == 0)

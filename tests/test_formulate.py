@@ -55,7 +55,7 @@ def paper_problem(spec: Spec, ref: np.ndarray, state: np.ndarray, axis: int) -> 
     Aeq = np.zeros((2, n + 1))
     Aeq[0, 0] = 1.0
     Aeq[1, :2] = [-n / T, n / T]
-    beq = np.array([state[axis], state[2 + axis]])
+    beq = np.array([state[axis], state[spec.n_axes + axis]])
     G = np.array([accel_row(n, T, t / T) for t in np.linspace(0, T, mpc.check_points)])
     return Pm, qv, Aeq, beq, G, mpc.accel_min[axis], mpc.accel_max[axis]
 
@@ -63,7 +63,7 @@ def paper_problem(spec: Spec, ref: np.ndarray, state: np.ndarray, axis: int) -> 
 def solve_paper(spec: Spec, ref: np.ndarray, state: np.ndarray) -> np.ndarray:
     """Minimise eq. 6 s.t. eq. 8 over all control points; return Lam2 in paper order."""
     lam2 = []
-    for axis in range(2):
+    for axis in range(spec.n_axes):
         Pm, qv, Aeq, beq, G, lo, hi = paper_problem(spec, ref[axis], state, axis)
         lam = cp.Variable(spec.mpc.degree + 1)
         prob = cp.Problem(cp.Minimize(cp.quad_form(lam, cp.psd_wrap(Pm)) + qv @ lam),
@@ -85,9 +85,9 @@ def solve_mpqp(mpqp: MPQP, theta: np.ndarray) -> np.ndarray:
 
 
 def random_case(spec: Spec, rng: np.random.Generator, scale: float) -> tuple:
-    m = spec.mpc.reference_degree
-    ref = rng.normal(size=(2, m + 1)) * scale + rng.normal(size=(2, 1)) * 5 * scale
-    state = np.concatenate([rng.normal(size=2) * scale, rng.normal(size=2) * 2])
+    m, n_axes = spec.mpc.reference_degree, spec.n_axes
+    ref = rng.normal(size=(n_axes, m + 1)) * scale + rng.normal(size=(n_axes, 1)) * 5 * scale
+    state = np.concatenate([rng.normal(size=n_axes) * scale, rng.normal(size=n_axes) * 2])
     return ref, state
 
 
@@ -111,6 +111,29 @@ def test_minimiser_equals_paper_problem(any_spec: Spec, scale: float) -> None:
         active_counts.append(int(np.sum(mpqp.slack(z_mpqp, theta) < 1e-6)))
     if scale >= 30.0:
         assert max(active_counts) > 0  # the comparison really covered active constraints
+
+
+@pytest.mark.parametrize("scale", [0.3, 30.0])
+def test_3d_minimiser_equals_paper_problem(scale: float) -> None:
+    """Three axes, z with its own weights and asymmetric bounds, against eq. 6-8 per axis;
+    theta carries d = 0 (the command's bounds are then the acceleration's)."""
+    from conftest import spec_3d
+
+    spec = spec_3d(constraints="check_points", check_points=6, acceleration_cost="absolute",
+                   P=[2.0, 3.0, 1.0], Q=[20.0, 5.0, 8.0], R=[0.5, 1.0, 2.0],
+                   accel_min=[-6.0, -5.0, -4.0], accel_max=[6.0, 4.0, 3.6])
+    mpqp = formulate(spec)
+    assert (mpqp.n_theta, mpqp.n_z) == (3 * 4 + 3 * 2 + 3, 9)
+    rng = np.random.default_rng(7)
+    active = 0
+    for _ in range(6):
+        ref, state = random_case(spec, rng, scale)
+        theta = theta_from(state, ref, spec)
+        z_mpqp = solve_mpqp(mpqp, theta)
+        assert np.allclose(z_mpqp, solve_paper(spec, ref, state), rtol=1e-6,
+                           atol=1e-6 * max(1.0, scale))
+        active += int(np.sum(mpqp.slack(z_mpqp, theta) < 1e-6))
+    assert scale < 30.0 or active > 0
 
 
 def test_objective_equals_paper_cost_up_to_a_theta_term(any_spec: Spec) -> None:

@@ -49,6 +49,35 @@ def test_any_spec_value_is_accepted_or_refused_cleanly(field: tuple[str, str],
         assert "\n" not in message and (key in message or section in message)
 
 
+def _helix() -> dict[str, Any]:
+    from conftest import helix_dict
+
+    return helix_dict()
+
+
+FIELDS_3D = [(s, k) for s, t in _helix().items() if isinstance(t, dict) and s != "scenario"
+             for k in t]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(FIELDS_3D), VALUES)
+def test_any_3d_spec_value_is_accepted_or_refused_cleanly(field: tuple[str, str],
+                                                         value: Any) -> None:
+    """The 3-D example with one field replaced or removed: valid, or one line naming it
+    (a box the vehicle cannot fly names the vehicle's field and the box's)."""
+    data = _helix()
+    section, key = field
+    if value is None:
+        del data[section][key]
+    else:
+        data[section][key] = value
+    try:
+        parse_spec(data)
+    except SpecError as exc:
+        message = str(exc)
+        assert "\n" not in message and (key in message or section in message)
+
+
 @settings(max_examples=30, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.sampled_from(FIELDS), VALUES)
@@ -173,3 +202,36 @@ def test_static_analysers_find_nothing(tmp_path: Path, codegen: dict[str, str]) 
                                "-Werror", "-c", source, "-o", str(tmp_path / "x.o")],
                               capture_output=True, text=True)
         assert proc.returncode == 0 and proc.stderr.strip() == "", proc.stderr
+
+
+STATEFUL = {"paper": ("paper", {}), "offset_free-delay1": ("paper_offset_free",
+                                                         {"measurement_delay_ticks": 1}),
+            "helix": ("helix", {}), "helix-float64-delay2": ("helix", {
+                "real": "float64", "measurement_delay_ticks": 2})}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("clang") is None, reason="clang (libFuzzer) not installed")
+@pytest.mark.parametrize("build", list(STATEFUL))
+def test_libfuzzer_drives_the_stateful_step_and_the_window(tmp_path: Path, build: str) -> None:
+    """Flights of up to 64 steps on one state (NaN, infinite and far inputs, init mid-flight)
+    and hostile segments for the reference window, 2-D and 3-D (tests/c/fuzz_stateful.c)."""
+    import tomllib
+
+    example, codegen = STATEFUL[build]
+    data = tomllib.loads((REPO / "examples" / f"{example}.toml").read_text())
+    data["name"] = "empc"
+    data["codegen"].update(codegen)
+    spec = parse_spec(data, source=build)
+    out = write_directory(render_files(build_tree(solved(spec), spec), spec), tmp_path / "c")
+    exe = tmp_path / "fuzz"
+    subprocess.run(["clang", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
+                    "-fno-sanitize-recover=all", '-DCTL_HEADER="empc_internal.h"',
+                    "-DCTL_PREFIX=empc_", "-DCTL_UPPER=EMPC", "-DCTL_TABLES=empc_tables",
+                    "-I", str(out), str(REPO / "tests" / "c" / "fuzz_stateful.c"),
+                    str(out / "empc.c"), str(out / "empc_data.c"), "-lm", "-o", str(exe)],
+                   check=True, capture_output=True)
+    proc = subprocess.run([str(exe), "-runs=40000", "-max_len=4096", "-seed=2"],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "Done 40000 runs" in proc.stderr

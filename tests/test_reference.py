@@ -106,3 +106,53 @@ def test_smooth_stop_continues_the_velocity_and_decelerates_evenly() -> None:
     assert np.allclose(traj.position(end + 10 * d), traj.position(end + d))
     with pytest.raises(TrajectoryError, match="deceleration"):
         traj.with_stop(0.0)
+
+
+SPLIT_CUBIC = np.array([[0.0, 12.0, 30.0, 31.0], [0.0, -5.0, 8.0, 20.0],
+                        [-10.0, -11.0, -9.0, -14.0]])
+
+
+def _split_cubic() -> Trajectory:
+    """One cubic (3 rows) cut in two at 40 % by de Casteljau: a boundary inside a polynomial."""
+    left = bezier.subcurve_points(SPLIT_CUBIC, 0.0, 0.4)
+    right = bezier.subcurve_points(SPLIT_CUBIC, 0.4, 1.0)
+    return Trajectory.from_points([(left, 4.0), (right, 6.0)])
+
+
+@pytest.mark.parametrize("t", [2.5, 3.9, 4.0])
+def test_start_matched_window_reproduces_a_polynomial_across_a_boundary(t: float) -> None:
+    """Across a boundary inside one cubic the window is that cubic's sub-curve (eq. 20 of
+    the uncut curve), as the least-squares one is: both are exact on polynomials."""
+    traj = _split_cubic()
+    expected = eq20(SPLIT_CUBIC, t / 10.0, (t + T) / 10.0)
+    for fit in ("start_matched", "least_squares"):
+        assert np.allclose(horizon_points(traj, t, T, 3, fit=fit), expected, atol=1e-9)
+
+
+def test_start_matched_window_starts_as_the_reference_and_is_l2_nearest_otherwise() -> None:
+    """Position, velocity and acceleration at the window's start are the reference's (the
+    Bezier end-derivative identities); the free point minimises the L2 distance, checked by
+    quadrature against perturbations of it."""
+    traj = Trajectory.from_points([(CUBIC, 25.0), (LINE, 5.0)])
+    for t in (23.5, 24.2, 29.0):
+        points = horizon_points(traj, t, T, 3, fit="start_matched")
+        m = 3
+        assert np.allclose(points[:, 0], traj.position(t), atol=1e-12)
+        assert np.allclose(m * (points[:, 1] - points[:, 0]) / T, traj.derivative(t, 1),
+                           atol=1e-9)
+        assert np.allclose(m * (m - 1) * (points[:, 2] - 2 * points[:, 1] + points[:, 0]) / T**2,
+                           traj.derivative(t, 2), atol=1e-9)
+
+        def distance(candidate: np.ndarray, t: float = t) -> float:
+            breaks = [(b - t) / T for b in traj.starts_s if t < b < t + T]
+
+            def gap(s: float) -> float:
+                return float(np.sum((bezier.evaluate(candidate, s)
+                                     - traj.position(t + s * T)) ** 2))
+            return float(quad(gap, 0, 1, points=breaks or None, limit=200)[0])
+
+        best = distance(points)
+        for delta in (0.05, -0.05):
+            moved = points.copy()
+            moved[:, 3] += delta
+            assert distance(moved) > best

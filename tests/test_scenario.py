@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import OFFSET_FREE_TOML, PAPER_TOML, dump_toml, load_bench, paper_dict
-from empc_gen.errors import SpecError
+from empc_gen.errors import SimulationError, SpecError
 from empc_gen.sim.plant import airframe_of, wind_of
 from empc_gen.sim.quadrotor import Airframe
 from empc_gen.sim.scenario import Scenario, load_scenario, parse_scenario
@@ -130,3 +130,40 @@ def test_reference_sweep_references_have_the_continuity_they_claim() -> None:
         jumps[joints] = worst[2]
     assert jumps["C2"] < 1e-5
     assert jumps["C1"] > 0.05
+
+
+def test_3d_segments_and_start_parse_and_a_2d_reference_is_lifted() -> None:
+    from conftest import helix_dict
+    from empc_gen.sim.scenario import reference_for, start_state
+
+    data = helix_dict()
+    scenario = parse_scenario(data, "helix")
+    assert scenario.trajectory.n_axes == 3 and scenario.initial_position_m == (15.0, 0.0, -10.0)
+    assert scenario.altitude_m == 10.0       # the start's height, for the gusts
+    assert reference_for(scenario, 3) is scenario.trajectory
+    position, velocity = start_state(scenario)
+    assert position.tolist() == [15.0, 0.0, -10.0] and velocity.tolist() == [0.0, 0.0, 0.0]
+    paper = load_scenario(PAPER_TOML)
+    lifted = reference_for(paper, 3)
+    for t in (0.0, 7.3, 40.0):
+        assert np.allclose(lifted.position(t), [*paper.trajectory.position(t), -10.0],
+                           rtol=0, atol=1e-12)
+    with pytest.raises(SimulationError, match=r"segments: 3 rows .* need a 3-D law"):
+        reference_for(scenario, 2)
+
+
+@pytest.mark.parametrize(("key", "value", "words"), [
+    ("initial_position_m", [15.0, 0.0], r"initial_position_m: expected 3 numbers"),
+    ("initial_velocity_mps", [0.0, 0.0, 0.0, 0.0], r"initial_velocity_mps: expected 3"),
+])
+def test_a_3d_start_must_match_the_segments(key: str, value: object, words: str) -> None:
+    from conftest import helix_dict
+
+    data = helix_dict()
+    data["scenario"][key] = value
+    with pytest.raises(SpecError, match=words):
+        parse_scenario(data, "x")
+    data = helix_dict()
+    data["scenario"]["segments"][1]["points"] = [[0.0, 1.0], [2.0, 3.0]]
+    with pytest.raises(SpecError, match=r"segments: every segment needs the same rows"):
+        parse_scenario(data, "x")

@@ -181,3 +181,78 @@ def test_measurement_delay_field_is_validated() -> None:
         parse_spec(data, "x.toml")
     data["codegen"].update(measurement_delay_ticks=1, real="fixed")  # every real type
     assert parse_spec(data, "x.toml").codegen.measurement_delay_ticks == 1
+
+
+def test_three_entries_give_the_3d_law_and_two_keep_2d() -> None:
+    from conftest import helix_dict
+
+    spec = parse_spec(helix_dict(), source="helix")
+    assert spec.n_axes == 3 and spec.mpc.accel_min == (-6.0, -6.0, -5.0)
+    assert spec.vehicle.thrust_max_n == 10.0 and spec.disturbance is not None
+    assert len(spec.disturbance.bound_mps2) == 3
+    paper = parse_spec(paper_dict(), source="paper")
+    assert paper.n_axes == 2 and paper.vehicle.thrust_min_n is None
+
+
+def _helix_with(section: str, **fields: Any) -> dict[str, Any]:
+    from conftest import helix_dict
+
+    data = helix_dict()
+    data[section].update(fields)
+    return data
+
+
+@pytest.mark.parametrize(("section", "fields", "message"), [
+    ("mpc", {"Q": [1.0, 1.0]}, r"\[mpc\] Q: expected 3 numbers \(x, y, z\)"),
+    ("mpc", {"P": [1.0]}, r"\[mpc\] P: expected 2 numbers \(x, y\) or 3"),
+    ("mpc", {"accel_max": [6.0, 6.0, -1.0]}, r"accel_max: zero acceleration .* axis z"),
+    ("disturbance", {"bound_mps2": [1.0, 1.0]}, r"\[disturbance\] bound_mps2: expected 3"),
+    ("vehicle", {"max_tilt_rad": 0.9},
+     r"\[vehicle\] max_tilt_rad: the acceleration box .* tilt of up to 0.970"),
+    ("vehicle", {"thrust_max_n": 8.0}, r"\[vehicle\] thrust_max_n: .* up to 8.53"),
+    ("vehicle", {"thrust_min_n": 3.0}, r"\[vehicle\] thrust_min_n: .* down to 2.905"),
+    ("vehicle", {"thrust_min_n": 5.0}, r"\[vehicle\] thrust_min_n: the hover thrust m g"),
+    ("vehicle", {"max_tilt_rad": 2.0}, r"\[vehicle\] max_tilt_rad: must be <= 1.5"),
+    ("codegen", {"real": "fixed"}, r"\[codegen\] real: \"fixed\" is not available with three"),
+])
+def test_bad_3d_spec_is_refused_with_the_field_named(section: str, fields: dict[str, Any],
+                                                     message: str) -> None:
+    with pytest.raises(SpecError, match=message):
+        parse_spec(_helix_with(section, **fields), source="x")
+
+
+def test_3d_vehicle_fields_are_required_and_refused_in_2d() -> None:
+    from conftest import helix_dict
+
+    data = helix_dict()
+    del data["vehicle"]["thrust_max_n"]
+    with pytest.raises(SpecError, match=r"\[vehicle\] thrust_max_n: missing"):
+        parse_spec(data, source="x")
+    data = paper_dict()
+    data["vehicle"]["max_tilt_rad"] = 0.5
+    with pytest.raises(SpecError, match=r"\[vehicle\] max_tilt_rad: only with three axes"):
+        parse_spec(data, source="x")
+
+
+def test_thrust_envelope_against_a_dense_sample_of_the_box() -> None:
+    """The corners (and the nearest point for the least thrust) against sampling."""
+    import numpy as np
+
+    from empc_gen.spec import MPCSpec, Vehicle, thrust_envelope
+
+    rng = np.random.default_rng(3)
+    vehicle = Vehicle(mass_kg=0.5, gravity=9.81)
+    for _ in range(20):
+        lo, hi = -rng.uniform(0.5, 6.0, 3), rng.uniform(0.5, 6.0, 3)
+        mpc = MPCSpec(horizon_s=2.0, degree=4, reference_degree=3, check_points=5,
+                      P=(1.0,) * 3, Q=(1.0,) * 3, R=(1.0,) * 3, accel_min=tuple(lo),
+                      accel_max=tuple(hi))
+        env = thrust_envelope(vehicle, mpc)
+        grid = [np.union1d(np.linspace(a, b, 15), [0.0]) for a, b in zip(lo, hi, strict=True)]
+        u = np.stack(np.meshgrid(*grid, indexing="ij"), -1).reshape(-1, 3)
+        f = np.array([0.0, 0.0, 9.81]) - u
+        thrust = 0.5 * np.linalg.norm(f, axis=1)
+        tilt = np.arctan2(np.hypot(f[:, 0], f[:, 1]), f[:, 2])
+        assert env.thrust_max_n == pytest.approx(thrust.max(), rel=1e-12)
+        assert env.thrust_min_n == pytest.approx(thrust.min(), rel=1e-12)
+        assert env.tilt_rad == pytest.approx(tilt.max(), rel=1e-12)

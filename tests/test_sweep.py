@@ -93,7 +93,7 @@ def test_cartesian_product_in_option_order() -> None:
     ("mpc.nope=1", ["mpc.nope", "unknown field"]),
     ("scenario.duration_s=3", ["scenario.duration_s", "unknown field"]),
     ("mpc=1", ["'mpc'", "unknown field"]),
-    ("mpc.R.z=1", ["mpc.R.z", ".z"]),
+    ("mpc.R.w=1", ["mpc.R.w", ".w"]),
     ("mpc.degree.x=1", ["mpc.degree.x", "unknown field"]),
     ("mpc.check_points", ["FIELD=VALUES"]),
     ("=3", ["FIELD=VALUES"]),
@@ -102,7 +102,7 @@ def test_cartesian_product_in_option_order() -> None:
     ("mpc.degree=3,,5", ["mpc.degree=3,,5", "empty value"]),
     ("domain.theta_box=abc", ["domain.theta_box=abc", "'abc'", "not a TOML value"]),
     ("domain.theta_box=[1,2]", ["'[1,2]'", "expected a number"]),
-    ("mpc.R=[1,2,3]", ["mpc.R=[1,2,3]", "'[1,2,3]'", "2 numbers"]),
+    ("mpc.R=[1,2,3,4]", ["mpc.R=[1,2,3,4]", "'[1,2,3,4]'", "2 numbers"]),
     ("mpc.R=[1,2", ["'[1,2'", "not a TOML value"]),
     ("mpc.R.x=[1,2]", ["mpc.R.x", "expected a number"]),
     ("mpc.R=true", ["'true'", "number"]),
@@ -303,3 +303,17 @@ def test_bench_builds_and_flies_a_sweep_spec() -> None:
     assert flight["status_counts"] == {"0": flight["ticks"]} and flight["ticks"] == 1601
     assert flight["settle_time_s"] is not None and flight["final_error_m"] < 0.05
     assert flight["max_c_python_accel_diff_mps2"] < 1e-3
+
+
+def test_a_3d_base_spec_is_varied_per_axis_and_whole() -> None:
+    """z is an axis like x and y: FIELD.z replaces the third entry, a number the whole list
+    (three entries), and the row solves the 3-D problem (x and y share one block)."""
+    from conftest import helix_dict
+
+    base = helix_dict()
+    data = apply(base, combination({"mpc.R.z": 0.25, "mpc.Q": 30.0}).settings)
+    assert data["mpc"]["R"] == [0.5, 0.5, 0.25] and data["mpc"]["Q"] == [30.0] * 3
+    row, _ = compute_row(base, combination({"mpc.R.z": 0.25}), points=20)
+    assert row.ok and len(row.regions_per_problem) == 2, row.error
+    with pytest.raises(EmpcError, match=r"mpc.R.z: the base spec has no per-axis list mpc.R"):
+        apply(paper_dict(), combination({"mpc.R.z": 1.0}).settings)

@@ -57,7 +57,8 @@ def _figures(directory: Path, target: Target, thetas: FloatArray, yaws: FloatArr
             counts["step"][label] = summary(
                 [emulator.run(StepInput.from_theta(th, gain, yaw,
                                                    n_disturbance=emulator.n_disturbance,
-                                                   lead_s=emulator.lead_s))
+                                                   lead_s=emulator.lead_s,
+                                                   n_axes=emulator.n_axes))
                  for th, yaw in steps])
     out["instructions"] = counts
     return out

@@ -298,32 +298,33 @@ class Machine:
 class StepInput:
     """The arguments of one ``<name>_step`` call, in SI units (floats)."""
 
-    position: tuple[float, float]
-    velocity: tuple[float, float]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
     yaw: float
     reference: tuple[float, ...]
-    disturbance: tuple[float, float] | None = None  # the estimate the state holds
+    disturbance: tuple[float, ...] | None = None  # the estimate the state holds
 
     @classmethod
     def from_theta(cls, theta: Any, velocity_gain: float, yaw: float = 0.0, *,
-                   n_disturbance: int = 0, lead_s: float = 0.0) -> StepInput:
+                   n_disturbance: int = 0, lead_s: float = 0.0,
+                   n_axes: int = 2) -> StepInput:
         """Return the state, reference (and estimate) that give theta (inverting eq. 30).
 
         ``velocity_gain`` is T / n (spec: ``horizon_s / degree``); theta is
-        ``[reference (x row, y row), x0, x0 + gain vx, y0, y0 + gain vy(, dx, dy)]``, the
-        last ``n_disturbance`` (0 or 2) entries the estimate. ``lead_s`` (a measurement
-        delay's ticks times the step): the position is moved back by ``lead_s v``, which
-        the step's forward prediction at zero acceleration (the primed state) moves
-        forward again, to rounding.
+        ``[reference (a row per axis), x0, x0 + gain vx, y0, y0 + gain vy(, z0, z0 + gain
+        vz)(, d)]``, the last ``n_disturbance`` (0 or n_axes) entries the estimate.
+        ``lead_s`` (a measurement delay's ticks times the step): the position is moved
+        back by ``lead_s v``, which the step's forward prediction at zero acceleration (the
+        primed state) moves forward again, to rounding.
         """
         theta = np.asarray(theta, dtype=float).reshape(-1)
-        n_ref = len(theta) - 4 - n_disturbance
-        known = theta[n_ref:n_ref + 4]
-        velocity = (float((known[1] - known[0]) / velocity_gain),
-                    float((known[3] - known[2]) / velocity_gain))
-        position = (float(known[0] - lead_s * velocity[0]),
-                    float(known[2] - lead_s * velocity[1]))
-        disturbance = ((float(theta[-2]), float(theta[-1])) if n_disturbance else None)
+        n_ref = len(theta) - 2 * n_axes - n_disturbance
+        known = theta[n_ref:n_ref + 2 * n_axes].reshape(n_axes, 2)
+        velocity = tuple(float((k[1] - k[0]) / velocity_gain) for k in known)
+        position = tuple(float(k[0] - lead_s * v) for k, v in zip(known, velocity,
+                                                                  strict=True))
+        disturbance = (tuple(float(v) for v in theta[len(theta) - n_disturbance:])
+                       if n_disturbance else None)
         return cls(position, velocity, float(yaw), tuple(float(v) for v in theta[:n_ref]),
                    disturbance)
 
@@ -387,7 +388,8 @@ class Emulator:
         self.real = str(self.report.real)
         self.n_theta, self.n_z = self.report.n_theta, self.report.n_z
         self.n_ref = self.report.n_ref
-        self.n_disturbance = self.report.n_disturbance  # 2 with [disturbance], else 0
+        self.n_disturbance = self.report.n_disturbance  # n_axes with [disturbance], else 0
+        self.n_axes = self.report.n_axes
         delay = self.report.measurement_delay_ticks
         self.lead_s = delay * dyadic(1.0 / self.report.rate_hz)  # delay * estimator.step_s
         self._width = 8 if self.real == "float64" else 4
@@ -443,36 +445,38 @@ class Emulator:
         """
         m = self.machine
         m.reset()
+        n = self.n_axes
         if self.n_disturbance:
-            d = np.zeros(2) if disturbance is None else np.asarray(disturbance, dtype=float)
-            m.write("mcu_driver_disturbance", self.encode(d, "disturbance", 2))
-            m.write("mcu_driver_sent", self.encode(-d, "accel", 2))
-        m.write("mcu_driver_position", self.encode(position, "position", 2))
-        m.write("mcu_driver_velocity", self.encode(velocity, "velocity", 2))
+            d = np.zeros(n) if disturbance is None else np.asarray(disturbance, dtype=float)
+            m.write("mcu_driver_disturbance", self.encode(d, "disturbance", n))
+            m.write("mcu_driver_sent", self.encode(-d, "accel", n))
+        m.write("mcu_driver_position", self.encode(position, "position", n))
+        m.write("mcu_driver_velocity", self.encode(velocity, "velocity", n))
         m.write("mcu_driver_yaw", self.encode([yaw], "yaw", 1))
         m.write("mcu_driver_reference", self.encode(reference, "reference", self.n_ref))
         count = m.call("mcu_driver_step", count_from="mcu_driver_end")
-        keys = ["accel", "accel", "roll", "pitch", "thrust"]
-        command = self.decode(m.read("mcu_driver_command", 5 * self._width), keys)
+        keys = ["accel"] * n + ["roll", "pitch", "thrust"]  # then the 3-D quaternion, unread
+        command = self.decode(m.read("mcu_driver_command", len(keys) * self._width), keys)
         return Run(count, self._status(), command)
 
     def reference_window(self, segments: Sequence[tuple[Any, float]], t: float) -> Run:
         """Run ``<name>_reference_window(segments, n, t, reference)`` (floating builds).
 
         ``segments`` as `empc_gen.reference.Trajectory.from_points` takes them, at most
-        `MAX_SEGMENTS`; each is written as ``<name>_segment_t`` (points[2][m + 1], int
-        degree, duration; float64 pads the int to 8 bytes).
+        `MAX_SEGMENTS`; each is written as ``<name>_segment_t`` (points[n_axes][m + 1],
+        int degree, duration; float64 pads the int to 8 bytes).
         """
         if self.real == "fixed" or not 1 <= len(segments) <= MAX_SEGMENTS:
             raise BuildError(f"reference_window: a floating build and 1..{MAX_SEGMENTS} "
                              f"segments, got {self.real} and {len(segments)}")
-        width = self.n_ref // 2
+        rows = self.n_axes
+        width = self.n_ref // rows
         code = "f" if self.real == "float32" else "d"
-        layout = struct.Struct(f"<{2 * width}{code}i{'' if code == 'f' else '4x'}{code}")
+        layout = struct.Struct(f"<{rows * width}{code}i{'' if code == 'f' else '4x'}{code}")
         blob = b""
         for points, duration in segments:
             points = np.asarray(points, dtype=float)
-            padded = np.zeros((2, width))
+            padded = np.zeros((rows, width))
             padded[:, :min(points.shape[1], width)] = points[:, :width]  # C refuses k > m
             blob += layout.pack(*padded.ravel(), points.shape[1] - 1, float(duration))
         m = self.machine

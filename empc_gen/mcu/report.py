@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
 from empc_gen.mcu.emulator import Emulator, StepInput
 from empc_gen.mcu.walks import deepest_thetas
@@ -101,7 +102,7 @@ def target_report(directory: str | Path, target: str | Target, tree: SearchTree,
              if info.outputs == "full" else [])
     step = [emulator.run(StepInput.from_theta(
                 th, info.velocity_gain_s, yaw, n_disturbance=emulator.n_disturbance,
-                lead_s=emulator.lead_s)).instructions
+                lead_s=emulator.lead_s, n_axes=emulator.n_axes)).instructions
             for th in deepest for yaw in yaws]
     return replace(out, instructions=InstructionCounts(
         solve_worst=max(solve, default=None), step_worst=max(step),
@@ -116,11 +117,15 @@ def window_counts(emulator: Emulator) -> WindowCounts:
     t = 0.5 s (inside the first, eq. 20), across the first boundary (5 - T/2), across
     the end (15 - T/2) and past it (20 s, the end point held).
     """
-    degree = emulator.n_ref // 2 - 1
+    degree = emulator.n_ref // emulator.n_axes - 1
     horizon = emulator.report.horizon_s
     j = np.arange(degree + 1, dtype=float)
-    segments = [(np.stack([10.0 * (k + j / max(degree, 1)), 2.0 * k + j * j / 4]), 5.0)
-                for k in range(3)]
+    def points(k: int) -> FloatArray:
+        rows = [10.0 * (k + j / max(degree, 1)), 2.0 * k + j * j / 4,
+                -10.0 - k - j / 2]                       # z: climbing, in 3-D
+        return np.stack(rows[:emulator.n_axes])
+
+    segments = [(points(k), 5.0) for k in range(3)]
     times = {"inside": 0.5, "across_boundary": 5.0 - horizon / 2,
              "across_end": 15.0 - horizon / 2, "past_end": 20.0}
     counts = {k: emulator.reference_window(segments, t).instructions for k, t in times.items()}

@@ -24,7 +24,7 @@ from empc_gen.errors import SimulationError
 from empc_gen.reference import horizon_points
 from empc_gen.sim.controller import StepController
 from empc_gen.sim.plant import make_plant
-from empc_gen.sim.scenario import Scenario
+from empc_gen.sim.scenario import Scenario, reference_for
 from empc_gen.sim.sensors import Fault, Sensors
 from empc_gen.sim.twin import LawCheck
 from empc_gen.sim.vehicle import Setpoint
@@ -34,16 +34,21 @@ from empc_gen.tree.model import SearchTree
 INNER_RATE_HZ = 500.0
 # With [disturbance]: the C's estimate, and how far the Python twin's (float64) is from it.
 ESTIMATE_COLUMNS = ("dx_est", "dy_est", "d_twin_diff")
+ESTIMATE_COLUMNS_3D = ("dx_est", "dy_est", "dz_est", "d_twin_diff")
+COLUMNS_2D = ("t", "x", "y", "z", "vx", "vy", "ref_x", "ref_y", "ref_vx", "ref_vy", "ax_cmd",
+              "ay_cmd", "roll_cmd", "pitch_cmd", "roll", "pitch", "yaw", "thrust_cmd", "status",
+              "c_python_accel_diff")
+# A 3-D law: the vertical too, and the tilt of the commanded thrust (rad).
+COLUMNS_3D = ("t", "x", "y", "z", "vx", "vy", "vz", "ref_x", "ref_y", "ref_z", "ref_vx",
+              "ref_vy", "ref_vz", "ax_cmd", "ay_cmd", "az_cmd", "roll_cmd", "pitch_cmd", "roll",
+              "pitch", "yaw", "thrust_cmd", "tilt_cmd", "status", "c_python_accel_diff")
 
 
 @dataclass
 class FlightLog:
     """One row per outer-loop tick."""
 
-    columns: tuple[str, ...] = (
-        "t", "x", "y", "z", "vx", "vy", "ref_x", "ref_y", "ref_vx", "ref_vy", "ax_cmd",
-        "ay_cmd", "roll_cmd", "pitch_cmd", "roll", "pitch", "yaw", "thrust_cmd", "status",
-        "c_python_accel_diff")
+    columns: tuple[str, ...] = COLUMNS_2D
     rows: list[list[float]] = field(default_factory=list)
 
     def array(self, name: str) -> FloatArray:
@@ -95,35 +100,48 @@ def fly(spec: Spec, scenario: Scenario, controller: StepController, tree: Search
     rate, n_inner = spec.codegen.rate_hz, substeps(spec)
     dt = 1.0 / INNER_RATE_HZ
     vehicle = make_plant(plant, spec, scenario, dt)
-    sensors = Sensors(scenario, faults)
+    three_d = spec.n_axes == 3
+    sensors = Sensors(scenario, faults, spec.n_axes)
     law = LawCheck(spec, tree, controller, agreement_tol)
     horizon, m = spec.mpc.horizon_s, spec.mpc.reference_degree
+    trajectory, fit = reference_for(scenario, spec.n_axes), str(spec.mpc.reference_fit)
     ticks = round((duration_s or scenario.duration_s) * rate) + 1
     estimating = spec.disturbance is not None
-    log = FlightLog(columns=FlightLog.columns + (ESTIMATE_COLUMNS if estimating else ()))
+    log = FlightLog(columns=(COLUMNS_3D if three_d else COLUMNS_2D) + (
+        (ESTIMATE_COLUMNS_3D if three_d else ESTIMATE_COLUMNS) if estimating else ()))
     controller.init()
     law.reset()
     for tick in range(ticks):
         t = tick / rate                                   # exact tick times: k / rate
         truth = vehicle.truth()
-        reference = sensors.reference(t, horizon_points(scenario.trajectory, t, horizon, m))
+        reference = sensors.reference(t, horizon_points(trajectory, t, horizon, m, fit))
         measured = sensors.measure(t, truth)
         before = controller.state()
         command = controller.step(measured.position, measured.velocity, measured.yaw,
                                   reference.reshape(-1))
         after = controller.state()
         agreement = law.check(t, before, after, measured, reference, command)
-        row = [t, *truth.position, *truth.velocity[:2], *scenario.trajectory.position(t),
-               *scenario.trajectory.derivative(t, 1), *command.accel, command.roll,
-               command.pitch, truth.attitude[0], truth.attitude[1], measured.yaw,
-               command.thrust, command.status, agreement.accel_diff]
+        if three_d:
+            u = command.accel
+            tilt = float(np.arctan2(np.hypot(u[0], u[1]), spec.vehicle.gravity - u[2]))
+            row = [t, *truth.position, *truth.velocity, *trajectory.position(t),
+                   *trajectory.derivative(t, 1), *u, command.roll, command.pitch,
+                   truth.attitude[0], truth.attitude[1], measured.yaw, command.thrust, tilt,
+                   command.status, agreement.accel_diff]
+        else:
+            row = [t, *truth.position, *truth.velocity[:2], *trajectory.position(t),
+                   *trajectory.derivative(t, 1), *command.accel, command.roll,
+                   command.pitch, truth.attitude[0], truth.attitude[1], measured.yaw,
+                   command.thrust, command.status, agreement.accel_diff]
         if estimating and after.disturbance is not None:
             row += [*after.disturbance, agreement.disturbance_diff]
         log.rows.append(row)
         if tick == ticks - 1:
             break
         setpoint = Setpoint(roll=command.roll, pitch=command.pitch, yaw=scenario.yaw_rad,
-                            altitude_m=scenario.altitude_m)
+                            altitude_m=scenario.altitude_m,
+                            thrust_n=command.thrust if three_d else None,
+                            quaternion=command.quaternion if three_d else None)
         for _ in range(n_inner):                         # zero-order hold over the period
             vehicle.step(dt, setpoint)
     return log

@@ -20,10 +20,10 @@ from empc_gen.bezier import FloatArray
 from empc_gen.build import Command, State
 from empc_gen.capi import STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK
 from empc_gen.estimator import StepLogic
-from empc_gen.flatness import attitude
+from empc_gen.flatness import attitude, attitude_3d, level_quaternion
 from empc_gen.formulate import MPQP, first_move_rows
 from empc_gen.report import ControllerReport
-from empc_gen.spec import N_AXES, Spec
+from empc_gen.spec import AXES_3D, Spec
 from empc_gen.verify import ExactQP
 
 
@@ -42,14 +42,15 @@ class OnlineController:
 
     def first_move(self, theta: FloatArray) -> tuple[int, FloatArray]:
         """Return (status, u) at theta: the QP's first move, clamped to the bounds."""
+        hover = np.zeros(self.spec.n_axes)
         if not np.all(np.isfinite(theta)):
-            return STATUS_NONFINITE, np.zeros(N_AXES)
+            return STATUS_NONFINITE, hover
         if not self.mpqp.in_domain(theta):
-            return STATUS_DOMAIN, np.zeros(N_AXES)
+            return STATUS_DOMAIN, hover
         z = self.qp(theta)
         if z is None:                     # never seen; counted, and flown as a hover
             self.qp_failures += 1
-            return STATUS_DOMAIN, np.zeros(N_AXES)
+            return STATUS_DOMAIN, hover
         return STATUS_OK, np.clip(self.W_z @ z + self.W_t @ theta, self.lo, self.hi)
 
     def init(self) -> None:
@@ -70,9 +71,14 @@ class OnlineController:
         status, u = self.logic.step(np.asarray(position, dtype=float),
                                     np.asarray(velocity, dtype=float), float(yaw),
                                     np.asarray(reference, dtype=float))
-        vehicle = self.spec.vehicle
+        vehicle, three_d = self.spec.vehicle, self.spec.n_axes == AXES_3D
         if status != STATUS_OK:
-            return Command(status=status, accel=np.zeros(N_AXES), roll=0.0, pitch=0.0,
-                           thrust=vehicle.mass_kg * vehicle.gravity)
+            return Command(status=status, accel=np.zeros(self.spec.n_axes), roll=0.0, pitch=0.0,
+                           thrust=vehicle.mass_kg * vehicle.gravity,
+                           quaternion=level_quaternion(float(yaw)) if three_d else None)
+        if three_d:
+            roll, pitch, thrust, q = attitude_3d(u, float(yaw), vehicle.mass_kg, vehicle.gravity)
+            return Command(status=status, accel=u, roll=roll, pitch=pitch, thrust=thrust,
+                           quaternion=q)
         roll, pitch, thrust = attitude(u, float(yaw), vehicle.mass_kg, vehicle.gravity)
         return Command(status=status, accel=u, roll=roll, pitch=pitch, thrust=thrust)

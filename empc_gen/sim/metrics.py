@@ -18,10 +18,35 @@ SETTLE_ERROR_M = 0.2
 STEADY_AFTER_SETTLE_S = 3.0
 
 
-def tracking_error(log: FlightLog) -> FloatArray:
+def horizontal_error(log: FlightLog) -> FloatArray:
     """Return the horizontal distance from the reference at every tick (m)."""
     return np.asarray(np.hypot(log.array("x") - log.array("ref_x"),
                                log.array("y") - log.array("ref_y")))
+
+
+def is_3d(log: FlightLog) -> bool:
+    """Return whether the log is of a 3-D law's flight (its reference has a z row)."""
+    return "ref_z" in log.columns
+
+
+def vertical_error(log: FlightLog) -> FloatArray:
+    """Return |z - z_ref| at every tick (m) of a 3-D law's flight."""
+    return np.asarray(np.abs(log.array("z") - log.array("ref_z")))
+
+
+def tracking_error(log: FlightLog) -> FloatArray:
+    """Return the distance from the reference at every tick (m).
+
+    Horizontal for the 2-D law (the altitude is the vehicle's), 3-D with the altitude in
+    the law.
+    """
+    if is_3d(log):
+        return np.asarray(np.hypot(horizontal_error(log), vertical_error(log)))
+    return horizontal_error(log)
+
+
+def _rms(values: FloatArray, window: NDArray[np.bool_]) -> float | None:
+    return float(np.sqrt(np.mean(values[window] ** 2))) if window.any() else None
 
 
 def steady_window(t: FloatArray, settle_time: float | None, t_f: float,
@@ -53,9 +78,18 @@ def metrics(log: FlightLog, spec: Spec, scenario: Scenario,
     steady = steady_window(t, settle_time, t_f, horizon)
     estimate: dict[str, Any] = {}
     if "dx_est" in log.columns:
-        estimate = {"disturbance_estimate_final_mps2": [float(log.array("dx_est")[-1]),
-                                                        float(log.array("dy_est")[-1])],
+        names = [f"d{a}_est" for a in ("xyz" if is_3d(log) else "xy")]
+        estimate = {"disturbance_estimate_final_mps2": [float(log.array(n)[-1]) for n in names],
                     "max_estimate_twin_diff_mps2": float(log.array("d_twin_diff").max())}
+    if is_3d(log):  # the 3-D error's parts, and what the thrust and tilt commands reached
+        estimate |= {
+            "steady_rms_horizontal_m": _rms(horizontal_error(log), steady),
+            "steady_rms_vertical_m": _rms(vertical_error(log), steady),
+            "max_thrust_cmd_n": float(log.array("thrust_cmd").max()),
+            "min_thrust_cmd_n": float(log.array("thrust_cmd").min()),
+            "max_tilt_cmd_rad": float(log.array("tilt_cmd").max()),
+            "max_vertical_error_m": float(vertical_error(log).max()),
+        }
     return {
         **estimate,
         "steady_rms_m": float(np.sqrt(np.mean(error[steady] ** 2))) if steady.any() else None,
@@ -75,8 +109,9 @@ def metrics(log: FlightLog, spec: Spec, scenario: Scenario,
         "final_error_m": float(error[-1]),
         "max_roll_cmd_rad": float(np.abs(log.array("roll_cmd")).max()),
         "max_pitch_cmd_rad": float(np.abs(log.array("pitch_cmd")).max()),
-        "max_accel_cmd_mps2": float(np.abs(np.c_[log.array("ax_cmd"),
-                                                 log.array("ay_cmd")]).max()),
+        "max_accel_cmd_mps2": float(np.abs(np.c_[log.array("ax_cmd"), log.array("ay_cmd"),
+                                                 *([log.array("az_cmd")] if is_3d(log)
+                                                   else [])]).max()),
         "max_c_python_accel_diff_mps2": float(log.array("c_python_accel_diff").max()),
         "status_counts": counts,
         "duration_s": float(t[-1]),
@@ -131,21 +166,51 @@ def plot(log: FlightLog, out: Path) -> list[Path]:
         ax.legend()
         save(fig, f"{name}.png")
 
+    if is_3d(log):
+        _plot_vertical(log, save, plt)
+
     if "dx_est" in log.columns:
         fig, ax = plt.subplots(figsize=(7, 3.5))
         ax.plot(t, log.array("dx_est"), "C0", label="d_x estimate")
         ax.plot(t, log.array("dy_est"), "C1", label="d_y estimate")
+        if is_3d(log):
+            ax.plot(t, log.array("dz_est"), "C2", label="d_z estimate (down)")
         ax.set(xlabel="t (s)", ylabel="m/s^2", title="Acceleration-disturbance estimate")
         ax.legend()
         save(fig, "disturbance.png")
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    error = np.hypot(log.array("x") - log.array("ref_x"), log.array("y") - log.array("ref_y"))
-    ax.semilogy(t, np.maximum(error, 1e-6), "C3")
+    if is_3d(log):
+        ax.semilogy(t, np.maximum(tracking_error(log), 1e-6), "C3", label="3-D")
+        ax.semilogy(t, np.maximum(horizontal_error(log), 1e-6), "C0", lw=0.8,
+                    label="horizontal")
+        ax.semilogy(t, np.maximum(vertical_error(log), 1e-6), "C2", lw=0.8, label="vertical")
+        ax.legend()
+        ax.set(ylabel="error (m)")
+    else:
+        error = np.hypot(log.array("x") - log.array("ref_x"),
+                         log.array("y") - log.array("ref_y"))
+        ax.semilogy(t, np.maximum(error, 1e-6), "C3")
+        ax.set(ylabel="horizontal error (m)")
     ax.axhline(SETTLE_ERROR_M, color="gray", lw=0.8, ls=":")
-    ax.set(xlabel="t (s)", ylabel="horizontal error (m)", title="Tracking error")
+    ax.set(xlabel="t (s)", title="Tracking error")
     save(fig, "error.png")
     return files
+
+
+def _plot_vertical(log: FlightLog, save: Any, plt: Any) -> None:
+    """Plot the altitude against its reference, and the thrust and tilt commanded (3-D)."""
+    t = log.array("t")
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7, 7))
+    axes[0].plot(t, -log.array("ref_z"), "k--", label="reference")
+    axes[0].plot(t, -log.array("z"), "C0", label="flown")
+    axes[0].set(ylabel="altitude -z (m)", title="Altitude, thrust and tilt")
+    axes[0].legend()
+    axes[1].plot(t, log.array("thrust_cmd"), "C1", drawstyle="steps-post")
+    axes[1].set(ylabel="thrust command (N)")
+    axes[2].plot(t, log.array("tilt_cmd"), "C4", drawstyle="steps-post")
+    axes[2].set(xlabel="t (s)", ylabel="tilt command (rad)")
+    save(fig, "altitude.png")
 
 
 def write_report(log: FlightLog, figures: dict[str, Any], out: Path) -> list[Path]:

@@ -11,11 +11,9 @@ the builtin airframe's drag and the mass mismatch; nothing else reads them.
 
 from __future__ import annotations
 
-import numpy as np
-
 from empc_gen.errors import SimulationError
 from empc_gen.sim.quadrotor import Airframe, Quadrotor
-from empc_gen.sim.scenario import Scenario
+from empc_gen.sim.scenario import Scenario, start_state
 from empc_gen.sim.vehicle import Plant
 from empc_gen.sim.wind import Wind, WindConfig
 from empc_gen.spec import Spec
@@ -45,8 +43,7 @@ def make_plant(kind: str, spec: Spec, scenario: Scenario, dt: float) -> Plant:
     with its aerodynamic drag (through which alone the wind acts), its mass scaled by
     the scenario's mismatch.
     """
-    start = np.array([*scenario.initial_position_m, -scenario.altitude_m])
-    start_v = np.array([*scenario.initial_velocity_mps, 0.0])
+    start, start_v = start_state(scenario)
     wind = Wind(wind_of(scenario), dt)
     if kind == "builtin":
         return Quadrotor(airframe_of(spec, scenario), start, start_v, scenario.yaw_rad,

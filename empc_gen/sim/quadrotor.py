@@ -165,9 +165,15 @@ class Quadrotor:
         return float(thrust), torque
 
     def step(self, dt: float, setpoint: Setpoint) -> None:
-        """Advance one inner-loop period with RK4 (commands held over the step)."""
+        """Advance one inner-loop period with RK4 (commands held over the step).
+
+        A setpoint with a thrust (a 3-D law) is flown with that thrust; the altitude
+        loop's is used only without one.
+        """
         thrust, torque = self.inner_loop(setpoint.roll, setpoint.pitch, setpoint.yaw,
                                          setpoint.altitude_m)
+        if setpoint.thrust_n is not None:
+            thrust = setpoint.thrust_n
         x = self.state
         k1 = self.derivative(x, thrust, torque)
         k2 = self.derivative(x + dt / 2 * k1, thrust, torque)

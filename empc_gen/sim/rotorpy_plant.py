@@ -78,7 +78,18 @@ class RotorPyQuadrotor:
         return np.array([roll, pitch, yaw])
 
     def step(self, dt: float, setpoint: Setpoint) -> None:
-        """Advance one inner period: thrust from the altitude PD, attitude from the MPC."""
+        """Advance one inner period under the MPC's setpoint.
+
+        The 2-D law's attitude with the thrust of the altitude PD, or the 3-D law's
+        thrust and quaternion as they are.
+        """
+        if setpoint.thrust_n is not None and setpoint.quaternion is not None:
+            w, x, y, z = setpoint.quaternion  # scalar first, NED -> FRD
+            R = Rotation.from_quat([x, y, z, w]).as_matrix()
+            control = {"cmd_thrust": float(setpoint.thrust_n),
+                       "cmd_q": Rotation.from_matrix(NED_TO_ENU @ R @ FRD_TO_FLU).as_quat()}
+            self._advance(dt, control)
+            return
         position, velocity, (roll, pitch, _) = self.position, self.velocity, self.attitude
         wz = 2 * np.pi * ALTITUDE_NATURAL_HZ
         accel_z = (wz**2 * (-setpoint.altitude_m - position[2])
@@ -86,6 +97,9 @@ class RotorPyQuadrotor:
         thrust = self.mass * (9.81 - accel_z) / max(np.cos(roll) * np.cos(pitch), 0.5)
         R_des = NED_TO_ENU @ rotation(setpoint.roll, setpoint.pitch, setpoint.yaw) @ FRD_TO_FLU
         control = {"cmd_thrust": float(thrust), "cmd_q": Rotation.from_matrix(R_des).as_quat()}
+        self._advance(dt, control)
+
+    def _advance(self, dt: float, control: dict[str, object]) -> None:
         self.state = self.vehicle.step(self.state, control, dt)
         if self.wind is not None:
             self.wind.step()

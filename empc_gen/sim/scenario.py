@@ -10,8 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from empc_gen.errors import SpecError, TrajectoryError
-from empc_gen.reference import Trajectory
+from empc_gen.bezier import FloatArray
+from empc_gen.errors import SimulationError, SpecError, TrajectoryError
+from empc_gen.reference import Segment, Trajectory
 from empc_gen.sim.wind import DEFAULT_GUST_AIRSPEED_MPS, dryden_length_m
 from empc_gen.spec import Spec
 
@@ -35,13 +36,16 @@ class Scenario:
     Attributes
     ----------
     trajectory : Trajectory
-        The horizontal reference (Bezier segments).
+        The reference (Bezier segments): x, y rows (the horizontal reference), or x, y, z
+        rows (z down) for a 3-D law.
     initial_position_m, initial_velocity_mps : tuple of float
-        Start state (x, y).
+        Start state (x, y), or (x, y, z) with 3-row segments.
     duration_s : float
         Flight length; at least the reference's duration.
     altitude_m : float
-        Altitude held by the inner loop (z = -altitude, z down).
+        With 2-row segments the altitude held (z = -altitude, z down): by the inner loop
+        under a 2-D law, as the z row of the reference under a 3-D one. With 3-row
+        segments optional: the gusts' length scale, by default the start's height.
     yaw_rad : float
         Heading held by the inner loop.
 
@@ -77,8 +81,8 @@ class Scenario:
     """
 
     trajectory: Trajectory
-    initial_position_m: tuple[float, float]
-    initial_velocity_mps: tuple[float, float]
+    initial_position_m: tuple[float, ...]
+    initial_velocity_mps: tuple[float, ...]
     duration_s: float
     altitude_m: float
     yaw_rad: float
@@ -92,6 +96,32 @@ class Scenario:
     latency_ticks: int = 0
     mass_scale: float = 1.0
     seed: int = 0
+
+
+def reference_for(scenario: Scenario, n_axes: int) -> Trajectory:
+    """Return the scenario's reference with a law's rows.
+
+    2-row segments flown by a 3-D law gain the z row ``-altitude_m`` (held); 3-row
+    segments need a 3-D law.
+    """
+    trajectory = scenario.trajectory
+    if trajectory.n_axes == n_axes:
+        return trajectory
+    if trajectory.n_axes == 3:
+        raise SimulationError("[scenario] segments: 3 rows (x, y, z) need a 3-D law (the spec's "
+                              "[mpc] lists of 3); the 2-D law holds the altitude itself")
+    return Trajectory(tuple(Segment(np.vstack([seg.points, np.full(seg.points.shape[1],
+                                                                   -scenario.altitude_m)]),
+                                    seg.duration_s) for seg in trajectory.segments))
+
+
+def start_state(scenario: Scenario) -> tuple[FloatArray, FloatArray]:
+    """Return the start position and velocity (x, y, z; NED), z = -altitude_m for 2-D."""
+    position = np.array(scenario.initial_position_m, dtype=float)
+    velocity = np.array(scenario.initial_velocity_mps, dtype=float)
+    if len(position) == 2:
+        return np.r_[position, -scenario.altitude_m], np.r_[velocity, 0.0]
+    return position, velocity
 
 
 @dataclass(frozen=True)
@@ -112,20 +142,20 @@ def reference_excess(spec: Spec, scenario: Scenario) -> tuple[float, list[Accele
     ``[accel_min + bound, accel_max - bound]`` per axis. Checked at the controller's
     ticks; each stretch of consecutive ticks outside is reported once, at its worst.
     """
-    rate = spec.codegen.rate_hz
+    rate, trajectory = spec.codegen.rate_hz, reference_for(scenario, spec.n_axes)
     bound = (np.array(spec.disturbance.bound_mps2) if spec.disturbance is not None
-             else np.zeros(2))
+             else np.zeros(spec.n_axes))
     lo, hi = np.array(spec.mpc.accel_min) + bound, np.array(spec.mpc.accel_max) - bound
-    times = np.arange(round(scenario.trajectory.duration_s * rate) + 1) / rate
-    accel = np.array([scenario.trajectory.derivative(t, 2) for t in times])
+    times = np.arange(round(trajectory.duration_s * rate) + 1) / rate
+    accel = np.array([trajectory.derivative(t, 2) for t in times])
     excesses: list[AccelerationExcess] = []
-    for axis in range(2):
+    for axis in range(spec.n_axes):
         outside = (accel[:, axis] < lo[axis]) | (accel[:, axis] > hi[axis])
         edges = np.flatnonzero(np.diff(np.r_[0, outside.astype(int), 0]))
         for start, stop in zip(edges[::2], edges[1::2], strict=True):
             worst = start + int(np.argmax(np.abs(accel[start:stop, axis])))
             value = float(accel[worst, axis])
-            excesses.append(AccelerationExcess(t_s=float(times[worst]), axis="xy"[axis],
+            excesses.append(AccelerationExcess(t_s=float(times[worst]), axis="xyz"[axis],
                                                accel_mps2=value,
                                                limit_mps2=float(hi[axis] if value > 0
                                                                 else lo[axis])))
@@ -137,14 +167,15 @@ def _fail(source: str, key: str, problem: str) -> SpecError:
     return SpecError(f"{source}: [scenario] {key}: {problem}")
 
 
-def _pair(table: dict[str, Any], key: str, source: str) -> tuple[float, float]:
+def _pair(table: dict[str, Any], key: str, source: str, n_axes: int = 2) -> tuple[float, ...]:
     value = table.get(key)
-    if (not isinstance(value, list) or len(value) != 2
+    if (not isinstance(value, list) or len(value) != n_axes
             or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)):
-        raise _fail(source, key, f"expected 2 numbers (x, y), got {value!r}")
+        wanted = "2 numbers (x, y)" if n_axes == 2 else "3 numbers (x, y, z; z down)"
+        raise _fail(source, key, f"expected {wanted} as the segments have, got {value!r}")
     if not all(math.isfinite(v) for v in value):
         raise _fail(source, key, f"must be finite, got {value!r}")
-    return float(value[0]), float(value[1])
+    return tuple(float(v) for v in value)
 
 
 def _number(table: dict[str, Any], key: str, source: str, *, positive: bool) -> float:
@@ -228,9 +259,9 @@ def parse_scenario(data: dict[str, Any], source: str = "<spec>") -> Scenario:
         except (TypeError, ValueError):
             raise _fail(source, where + ".points",
                         f"expected [[x, y], ...], got {points!r}") from None
-        if array.ndim != 2 or array.shape[1] != 2 or len(array) < 2:
-            raise _fail(source, where + ".points", f"expected [[x, y], ...] with at least two "
-                        f"points, got {points!r}")
+        if array.ndim != 2 or array.shape[1] not in (2, 3) or len(array) < 2:
+            raise _fail(source, where + ".points", f"expected [[x, y], ...] (or [[x, y, z], "
+                        f"...], z down) with at least two points, got {points!r}")
         pieces.append((array.T, segment["duration_s"]))
     try:
         trajectory = Trajectory.from_points(pieces)
@@ -246,10 +277,15 @@ def parse_scenario(data: dict[str, Any], source: str = "<spec>") -> Scenario:
     if duration < trajectory.duration_s:
         raise _fail(source, "duration_s", f"must cover the reference ({trajectory.duration_s} s),"
                     f" got {duration!r}")
-    altitude = _number(table, "altitude_m", source, positive=True)
+    n_axes = trajectory.n_axes
+    start = _pair(table, "initial_position_m", source, n_axes)
+    if n_axes == 2 or "altitude_m" in table:
+        altitude = _number(table, "altitude_m", source, positive=True)
+    else:  # 3-D segments: the altitude of the start (for the gusts' length scale)
+        altitude = max(-start[2], 1.0)
     return Scenario(trajectory=trajectory,
-                    initial_position_m=_pair(table, "initial_position_m", source),
-                    initial_velocity_mps=_pair(table, "initial_velocity_mps", source),
+                    initial_position_m=start,
+                    initial_velocity_mps=_pair(table, "initial_velocity_mps", source, n_axes),
                     duration_s=duration,
                     altitude_m=altitude,
                     yaw_rad=_number(table, "yaw_rad", source, positive=False),

@@ -5,7 +5,8 @@
 measures exactly) through seeded noise, a latency and the in-flight `Fault` s;
 `Sensors.reference` passes the reference on, shifted where a reference fault says so.
 Noise and latency act on the measurement vector ``[x, y, vx, vy]`` (position m,
-velocity m/s) once per controller tick, and nothing here touches the plant.
+velocity m/s; ``[x, y, z, vx, vy, vz]`` for a 3-D law) once per controller tick, and
+nothing here touches the plant.
 
 - `MeasurementNoise`: seeded Gaussian white noise, independent per component and per
   tick, standard deviation ``position_std_m`` on x, y and ``velocity_std_mps`` on vx, vy.
@@ -35,31 +36,32 @@ NOISE_STREAM = 1  # spawn key of the measurement noise's generator (the wind use
 
 
 class MeasurementNoise:
-    """Additive Gaussian white noise on ``[x, y, vx, vy]``, reproducible from its seed."""
+    """Additive Gaussian white noise on the positions, then velocities, from its seed."""
 
-    def __init__(self, position_std_m: float, velocity_std_mps: float, seed: int = 0) -> None:
+    def __init__(self, position_std_m: float, velocity_std_mps: float, seed: int = 0,
+                 n_axes: int = 2) -> None:
         for name, value in (("position_std_m", position_std_m),
                             ("velocity_std_mps", velocity_std_mps)):
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: must be finite and >= 0, got {value!r}")
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
-        self.std = np.array([position_std_m, position_std_m, velocity_std_mps,
-                             velocity_std_mps])
+        self.std = np.repeat([position_std_m, velocity_std_mps], n_axes)
         self._rng = np.random.default_rng(np.random.SeedSequence(seed,
                                                                  spawn_key=(NOISE_STREAM,)))
 
     def apply(self, measured: FloatArray) -> FloatArray:
-        """Return ``measured`` (length 4: x, y, vx, vy) plus one tick's noise.
+        """Return ``measured`` (positions, then velocities) plus one tick's noise.
 
-        Four normals are drawn per call whatever the standard deviations, so the stream
-        stays aligned with the ticks; with both deviations 0 the input is returned
+        One normal per entry is drawn per call whatever the standard deviations, so the
+        stream stays aligned with the ticks; with both deviations 0 the input is returned
         unchanged (a copy).
         """
         measured = np.asarray(measured, dtype=float)
-        if measured.shape != (4,):
-            raise ValueError(f"expected [x, y, vx, vy], got shape {measured.shape}")
-        draw = self._rng.standard_normal(4)
+        if measured.shape != self.std.shape:
+            raise ValueError(f"expected {len(self.std)} values (positions, then velocities), "
+                             f"got shape {measured.shape}")
+        draw = self._rng.standard_normal(len(self.std))
         if not self.std.any():
             return measured.copy()
         return np.asarray(measured + self.std * draw)
@@ -126,7 +128,7 @@ class Fault:
 
 @dataclass(frozen=True)
 class Measurement:
-    """What the controller receives at a tick: x, y (m), vx, vy (m/s) and the yaw (rad)."""
+    """What the controller receives at a tick: x, y(, z) (m), vx, vy(, vz) (m/s), yaw (rad)."""
 
     position: FloatArray
     velocity: FloatArray
@@ -134,16 +136,18 @@ class Measurement:
 
     @property
     def vector(self) -> FloatArray:
-        """Return ``[x, y, vx, vy]``."""
+        """Return ``[x, y, vx, vy]`` (``[x, y, z, vx, vy, vz]`` in 3-D)."""
         return np.concatenate([self.position, self.velocity])
 
 
 class Sensors:
     """The scenario's noise and latency, and the in-flight faults, between plant and law."""
 
-    def __init__(self, scenario: Scenario, faults: Sequence[Fault] = ()) -> None:
+    def __init__(self, scenario: Scenario, faults: Sequence[Fault] = (),
+                 n_axes: int = 2) -> None:
+        self.n_axes = n_axes
         self.noise = MeasurementNoise(scenario.position_noise_m, scenario.velocity_noise_mps,
-                                      scenario.seed)
+                                      scenario.seed, n_axes)
         self.latency = Latency(scenario.latency_ticks)
         self.faults = tuple(faults)
         self._stale: FloatArray | None = None  # held from the first stale fault's start
@@ -154,8 +158,9 @@ class Sensors:
         The sensor's noise travels with its sample through the latency; the yaw is the
         inner loop's, measured exactly.
         """
-        measured = self.latency.push(self.noise.apply(np.r_[truth.position[:2],
-                                                            truth.velocity[:2]]))
+        n = self.n_axes
+        measured = self.latency.push(self.noise.apply(np.r_[truth.position[:n],
+                                                            truth.velocity[:n]]))
         for fault in self.faults:
             if (fault.kind == FaultKind.STALE_MEASUREMENT and fault.start_s <= t
                     and self._stale is None):
@@ -163,17 +168,19 @@ class Sensors:
             if not fault.active(t):
                 continue
             if fault.kind == FaultKind.NAN_MEASUREMENT:
-                measured = np.full(4, np.nan)
+                measured = np.full(2 * n, np.nan)
             elif fault.kind == FaultKind.STALE_MEASUREMENT and self._stale is not None:
                 measured = self._stale
             elif fault.kind == FaultKind.OUT_OF_DOMAIN:
-                measured = measured + np.array([fault.size_m, 0.0, 0.0, 0.0])
-        return Measurement(position=measured[:2], velocity=measured[2:],
+                measured = measured + np.r_[fault.size_m, np.zeros(2 * n - 1)]
+        return Measurement(position=measured[:n], velocity=measured[n:],
                            yaw=float(truth.attitude[2]))
 
     def reference(self, t: float, reference: FloatArray) -> FloatArray:
-        """Return the reference control points (x row, y row) the controller gets at t."""
+        """Return the reference control points (one row per axis) the controller gets at t."""
         for fault in self.faults:
             if fault.kind == FaultKind.REFERENCE_JUMP and fault.active(t):
-                reference = reference + np.array([[fault.size_m], [0.0]])
+                shift = np.zeros((len(reference), 1))
+                shift[0] = fault.size_m
+                reference = reference + shift
         return reference

@@ -93,7 +93,8 @@ class LawCheck:
             seen_reference = np.asarray(to_fixed(reference, q) * 2.0**-q,
                                         dtype=float).reshape(np.shape(reference))
         # with a measurement delay, at the C's prediction from its own command history
-        theta = step_theta(self.spec, vector[:2], vector[2:], seen_reference,
+        n = self.spec.n_axes
+        theta = step_theta(self.spec, vector[:n], vector[n:], seen_reference,
                            since_measurement(before.earlier, before.command), estimate)
         status, accel_py = self.tree.first_move(theta)
         if command.status != status and not (
@@ -124,10 +125,11 @@ class LawCheck:
 
 def _step_state(state: State) -> StepState:
     """Return a controller's state as the Python step's (for `estimator.update`)."""
+    zero = np.zeros(len(state.command))
     return StepState(command=state.command,
-                     velocity=state.velocity if state.velocity is not None else np.zeros(2),
+                     velocity=state.velocity if state.velocity is not None else zero,
                      disturbance=(state.disturbance if state.disturbance is not None
-                                  else np.zeros(2)),
+                                  else zero),
                      primed=state.primed, earlier=state.earlier)
 
 

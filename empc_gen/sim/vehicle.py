@@ -31,12 +31,17 @@ class Setpoint:
 
     Roll and pitch (rad) from the controller's command (eq. 5), the heading to hold,
     and the altitude the plant's own altitude loop holds (m, positive up: z = -altitude).
+    A 3-D law also gives the collective thrust (N), which the plant flies instead of its
+    altitude loop, and the attitude as a quaternion (w, x, y, z; world NED to body FRD),
+    which a plant that takes one flies instead of roll, pitch and yaw.
     """
 
     roll: float
     pitch: float
     yaw: float
     altitude_m: float
+    thrust_n: float | None = None
+    quaternion: FloatArray | None = None
 
 
 class Plant(Protocol):

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from empc_gen.errors import EmpcError
-from empc_gen.spec import N_AXES, Spec
+from empc_gen.spec import AXES_3D, N_AXES, Spec
 
-AXIS_NAMES = ("x", "y")
+AXIS_NAMES = ("x", "y", "z")  # z: a 3-D base spec's third entry
 
 
 
@@ -64,7 +64,7 @@ def _kind(hint: Any) -> str | None:
         return "number"
     if hint is int:
         return "integer"
-    if typing.get_origin(hint) is tuple and len(typing.get_args(hint)) == N_AXES:
+    if typing.get_origin(hint) is tuple:  # tuple[float, ...]: a per-axis list
         return "pair"
     return None
 
@@ -101,10 +101,10 @@ def parse_field(text: str) -> Field:
         if parts[-1] in AXIS_NAMES:
             return Field(path=parts[:-1], kind="pair", axis=AXIS_NAMES.index(parts[-1]))
         raise EmpcError(f"--vary {text}: {'.'.join(parts[:-1])} is a per-axis list; "
-                        f"vary it whole or per axis with .x or .y, not .{parts[-1]}")
+                        f"vary it whole or per axis with .x, .y or .z, not .{parts[-1]}")
     known = ", ".join(".".join(p) for p in KNOWN_FIELDS)
     raise EmpcError(f"--vary {text}: unknown field path {text!r}; known fields: {known} "
-                    f"(per-axis lists also as FIELD.x, FIELD.y)")
+                    f"(per-axis lists also as FIELD.x, FIELD.y, FIELD.z)")
 
 
 def split_values(text: str) -> list[str]:
@@ -136,10 +136,12 @@ def _check_value(field: Field, value: Any) -> str | None:
     """Return what is wrong with a value for a field (None: it is the right shape)."""
     if field.kind == "pair" and field.axis is None:
         if isinstance(value, list):
-            if len(value) != N_AXES or not all(is_number(v) for v in value):
-                return f"expected a number or a list of {N_AXES} numbers (x, y)"
+            if len(value) not in (N_AXES, AXES_3D) or not all(is_number(v) for v in value):
+                return (f"expected a number or a list of {N_AXES} numbers (x, y) or "
+                        f"{AXES_3D} (x, y, z)")
             return None
-        return None if is_number(value) else f"expected a number or a list of {N_AXES} numbers"
+        return None if is_number(value) else (f"expected a number or a list of {N_AXES} or "
+                                              f"{AXES_3D} numbers")
     if field.kind in ("pair", "number"):
         return None if is_number(value) else "expected a number"
     if field.kind == "integer":
@@ -265,12 +267,15 @@ def apply(base: Mapping[str, Any], settings: Iterable[tuple[Field, Any]]) -> dic
         if field.kind != "pair":
             table[key] = copy.deepcopy(value)
         elif field.axis is None:
-            table[key] = list(value) if isinstance(value, list) else [value] * N_AXES
+            current = table.get(key)
+            width = len(current) if isinstance(current, list) else N_AXES
+            table[key] = list(value) if isinstance(value, list) else [value] * width
         else:
             current = table.get(key)
-            if not isinstance(current, list) or len(current) != N_AXES:
-                raise EmpcError(f"{field.name}: the base spec has no {N_AXES}-axis list "
-                                f"{'.'.join(field.path)}")
+            if not isinstance(current, list) or len(current) <= field.axis:
+                raise EmpcError(f"{field.name}: the base spec has no per-axis list "
+                                f"{'.'.join(field.path)} with a {AXIS_NAMES[field.axis]} "
+                                f"entry")
             table[key] = [value if axis == field.axis else item
                           for axis, item in enumerate(current)]
     return data

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from empc_gen.errors import TreeError
-from empc_gen.spec import N_AXES, Outputs
+from empc_gen.spec import AXES_3D, N_AXES, Outputs
 from empc_gen.tree.model import BlockMap, SearchTree, Table
 
 MAGIC = b"EMPC"
@@ -122,8 +122,9 @@ def loads(blob: bytes, source: str = "<bytes>") -> SearchTree:
                           tables=tables, blocks=blocks, accel_lo=arrays["accel_lo"],
                           accel_hi=arrays["accel_hi"], n_regions=int(header["n_regions"]),
                           n_disturbance=int(header["n_disturbance"]))
-        if tree.n_disturbance not in (0, N_AXES) or (
-                tree.n_theta - 2 * N_AXES - tree.n_disturbance) % N_AXES:
+        if tree.n_axes not in (N_AXES, AXES_3D) or tree.n_disturbance not in (
+                0, tree.n_axes) or (tree.n_theta - 2 * tree.n_axes
+                                    - tree.n_disturbance) % tree.n_axes:
             raise bad(f"n_disturbance {tree.n_disturbance} with n_theta {tree.n_theta}")
     except TreeError:
         raise

@@ -30,7 +30,7 @@ from empc_gen.formulate import first_move_rows
 from empc_gen.layout import law_bytes, node_bytes
 from empc_gen.region import DOMAIN, KEY_DIGITS, law_key
 from empc_gen.solution import Solution
-from empc_gen.spec import N_AXES, Outputs, Spec
+from empc_gen.spec import Outputs, Spec
 from empc_gen.tree.lp import LPSplitter, PolytopePiece, relabel_saturated_lp
 from empc_gen.tree.model import BlockMap, Cell, IntArray, SearchTree, Table
 from empc_gen.tree.points import TooManyPointsError, drop_flat, point_items, split_points
@@ -163,7 +163,7 @@ def build_tree(solution: Solution, spec: Spec, *,
                       D=np.array(mpqp.D), d=np.array(mpqp.d), tables=tuple(tables),
                       blocks=tuple(blocks), accel_lo=accel_lo, accel_hi=accel_hi,
                       n_regions=solution.n_regions,
-                      n_disturbance=N_AXES if spec.disturbance is not None else 0)
+                      n_disturbance=spec.n_axes if spec.disturbance is not None else 0)
 
 
 def _relabel_saturated(laws: list[int], unique: list[FloatArray], vertices: list[FloatArray],

@@ -147,14 +147,14 @@ class SearchTree:
     theta_lb, theta_ub : ndarray
         The parameter box; ``D theta <= d`` are further domain rows.
     tables, blocks : tuple
-    accel_lo, accel_hi : ndarray, shape (2,)
-        The acceleration bounds: first moves are clamped to them (exact at t = 0, a check
-        point; it removes rounding only).
+    accel_lo, accel_hi : ndarray, shape (n_axes,)
+        The acceleration bounds per axis (x, y, and z with three axes): first moves are
+        clamped to them (exact at t = 0, a check point; it removes rounding only).
     n_regions : int
         The number of critical regions of the solution the tree was built from.
     n_disturbance : int
-        2 where theta ends with the disturbance estimate (dx, dy) and the first move is
-        ``x''(0) - d``; 0 for the paper's theta.
+        n_axes where theta ends with the disturbance estimate (dx, dy(, dz)) and the first
+        move is ``x''(0) - d``; 0 for the paper's theta.
     The first move has its own law rows in every build: it is translation and ramp
     invariant, so it is computed from the reduced parameters without the cancellation
     that forming it from absolute control points would cost in float32.
@@ -176,10 +176,15 @@ class SearchTree:
     n_disturbance: int = 0
 
     @property
+    def n_axes(self) -> int:
+        """The number of tracked axes (2, or 3 with the altitude in the law)."""
+        return len(self.accel_lo)
+
+    @property
     def move(self) -> slice:
-        """Where the first move (2 values) sits in ``out``."""
+        """Where the first move (n_axes values) sits in ``out``."""
         start = self.n_z if self.outputs == "full" else 0
-        return slice(start, start + 2)
+        return slice(start, start + self.n_axes)
 
     @property
     def depth(self) -> int:

@@ -1,0 +1,172 @@
+/* libFuzzer target for the stateful API of a floating-point build (built with -DCTL_HEADER,
+ * -DCTL_PREFIX, -DCTL_UPPER, -DCTL_TABLES). The first input byte picks the mode.
+ *
+ * Even: a flight. One state from init, then up to 64 ticks; each tick reads position,
+ * velocity (N_AXES each), yaw and a reference offset as doubles, and a mark byte: special
+ * values (NaN, +-Inf, subnormal, huge) for some of them, an init mid-flight, a jump of the
+ * measurement far out of the domain. Every step's status must be a documented code, the
+ * command finite and within the acceleration bounds, the thrust positive, in 3-D within the
+ * spec's thrust range with a unit quaternion, and on failure the hover command.
+ *
+ * Odd: the reference window. Up to 4 segments with any degree byte, any duration and any
+ * points, then any t: the status must be a documented code, the reference finite, and all
+ * zero on failure. */
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include CTL_HEADER
+
+#define CAT2(a, b) a##b
+#define CAT(a, b) CAT2(a, b)
+#define FN(x) CAT(CTL_PREFIX, x)
+#define MACRO(x) CAT(CTL_UPPER, x)
+#define REAL CAT(CTL_PREFIX, real_t)
+#define COMMAND CAT(CTL_PREFIX, command_t)
+#define STATE CAT(CTL_PREFIX, state_t)
+#define SEGMENT CAT(CTL_PREFIX, segment_t)
+#define N_AXES MACRO(_N_AXES)
+#define N_REF MACRO(_N_REF)
+#define PER_TICK (2 * N_AXES + 2)
+
+static double special(uint8_t code, double x)
+{
+    switch (code % 8) {
+    case 0: return NAN;
+    case 1: return INFINITY;
+    case 2: return -INFINITY;
+    case 3: return 4.9e-324;
+    case 4: return -1e300;
+    case 5: return 1e300;
+    default: return x;
+    }
+}
+
+/* A double from the input (0 past its end), folded into a plausible range when huge. */
+static double take(const uint8_t *data, size_t size, size_t *at)
+{
+    double x = 0.0;
+    if (*at + 8 <= size) {
+        memcpy(&x, data + *at, 8);
+    }
+    *at += 8;
+    if (!isfinite(x) || fabs(x) > 1e6) {
+        x = fmod(isfinite(x) ? x : 0.0, 300.0);
+    }
+    return x;
+}
+
+static void check_command(const COMMAND *cmd, int status)
+{
+    int i;
+    if (status != MACRO(_OK) && status != MACRO(_ERR_NONFINITE) && status != MACRO(_ERR_DOMAIN)) {
+        abort();
+    }
+    for (i = 0; i < N_AXES; ++i) {
+        if (!isfinite((double)cmd->accel[i]) || cmd->accel[i] < CTL_TABLES.accel_lo[i]
+            || cmd->accel[i] > CTL_TABLES.accel_hi[i] || (status != 0 && cmd->accel[i] != 0)) {
+            abort();
+        }
+    }
+    if (!isfinite((double)cmd->roll) || !isfinite((double)cmd->pitch)
+        || !isfinite((double)cmd->thrust) || fabs((double)cmd->roll) > 1.6
+        || fabs((double)cmd->pitch) > 1.6 || !(cmd->thrust > 0)) {
+        abort();
+    }
+    if (status != 0 && (cmd->roll != 0 || cmd->pitch != 0)) {
+        abort();
+    }
+#if N_AXES == 3
+    {
+        double norm = 0.0;
+        for (i = 0; i < 4; ++i) {
+            norm += (double)cmd->quaternion[i] * (double)cmd->quaternion[i];
+        }
+        if (!(fabs(norm - 1.0) < 1e-4) || cmd->thrust < 0.999 * MACRO(_THRUST_MIN_N)
+            || cmd->thrust > 1.001 * MACRO(_THRUST_MAX_N)) {
+            abort();
+        }
+    }
+#endif
+}
+
+static void flight(const uint8_t *data, size_t size)
+{
+    STATE state;
+    COMMAND cmd;
+    REAL pos[N_AXES], vel[N_AXES], ref[N_REF];
+    size_t at = 1, tick;
+    int i;
+    FN(init)(&state);
+    for (tick = 0; tick < 64 && at < size; ++tick) {
+        double in[PER_TICK];
+        const uint8_t mark = at + 8 * PER_TICK < size ? data[at + 8 * PER_TICK] : 0u;
+        for (i = 0; i < PER_TICK; ++i) {
+            in[i] = take(data, size, &at);
+        }
+        at += 1;
+        if (mark & 0x80) {                           /* a special value in one input */
+            in[mark % PER_TICK] = special((uint8_t)(mark >> 3), in[mark % PER_TICK]);
+        }
+        if ((mark & 0x60) == 0x60) {                 /* a measurement far out of the domain */
+            in[0] = 10.0 * MACRO(_THETA_BOX_M);
+        }
+        if ((mark & 0x1f) == 0x1f) {                 /* init mid-flight */
+            FN(init)(&state);
+        }
+        for (i = 0; i < N_AXES; ++i) {
+            pos[i] = (REAL)in[i];
+            vel[i] = (REAL)in[N_AXES + i];
+        }
+        for (i = 0; i < N_REF; ++i) {                /* the reference near the vehicle */
+            ref[i] = (REAL)(in[i / (N_REF / N_AXES)] + in[PER_TICK - 1] * (i % 3));
+        }
+        check_command(&cmd, FN(step)(&state, pos, vel, (REAL)in[2 * N_AXES], ref, &cmd));
+    }
+}
+
+static void window(const uint8_t *data, size_t size)
+{
+    SEGMENT segments[4];
+    REAL reference[N_REF];
+    size_t at = 2;
+    int n = size > 1 ? (int)(data[1] % 5) : 0, k, axis, j, status;
+    for (k = 0; k < n; ++k) {
+        segments[k].degree = at < size ? (int)(int8_t)data[at] % 6 : 0;   /* may be < 0 or > m */
+        at += 1;
+        segments[k].duration_s = (REAL)take(data, size, &at);
+        for (axis = 0; axis < N_AXES; ++axis) {
+            for (j = 0; j <= MACRO(_REF_DEGREE); ++j) {
+                segments[k].points[axis][j] = (REAL)take(data, size, &at);
+            }
+        }
+    }
+    if (n > 0 && at < size && (data[at] & 0x80)) {      /* a special value in a point */
+        segments[0].points[data[at] % N_AXES][0] = (REAL)special(data[at], 0.0);
+    }
+    status = FN(reference_window)(n > 0 ? segments : 0, n, (REAL)take(data, size, &at),
+                                  reference);
+    if (status != MACRO(_OK) && status != MACRO(_ERR_NONFINITE)
+        && status != MACRO(_ERR_ARGUMENT)) {
+        abort();
+    }
+    for (j = 0; j < N_REF; ++j) {
+        if (!isfinite((double)reference[j]) || (status != 0 && reference[j] != 0)) {
+            abort();
+        }
+    }
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    if (size == 0) {
+        return 0;
+    }
+    if (data[0] & 1u) {
+        window(data, size);
+    } else {
+        flight(data, size);
+    }
+    return 0;
+}
