@@ -12,6 +12,7 @@
 #include <string.h>
 
 #include CTL_HEADER
+#include "fuzz_special.h"
 
 #define CAT2(a, b) a##b
 #define CAT(a, b) CAT2(a, b)
@@ -20,20 +21,6 @@
 #define COMMAND CAT(CTL_PREFIX, command_t)
 #define STATE CAT(CTL_PREFIX, state_t)
 #define N_IN (CTL_N_THETA + 5)
-
-static double special(uint8_t code, double x)
-{
-    switch (code % 16) {
-    case 0: return NAN;
-    case 1: return INFINITY;
-    case 2: return -INFINITY;
-    case 3: return 4.9e-324;
-    case 4: return -1e300;
-    case 5: return 1e300;
-    case 6: return 0.0;
-    default: return x;
-    }
-}
 
 #ifdef CTL_FIXED
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)

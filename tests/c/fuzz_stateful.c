@@ -17,6 +17,7 @@
 #include <string.h>
 
 #include CTL_HEADER
+#include "fuzz_special.h"
 
 #define CAT2(a, b) a##b
 #define CAT(a, b) CAT2(a, b)
@@ -29,19 +30,6 @@
 #define N_AXES MACRO(_N_AXES)
 #define N_REF MACRO(_N_REF)
 #define PER_TICK (2 * N_AXES + 2)
-
-static double special(uint8_t code, double x)
-{
-    switch (code % 8) {
-    case 0: return NAN;
-    case 1: return INFINITY;
-    case 2: return -INFINITY;
-    case 3: return 4.9e-324;
-    case 4: return -1e300;
-    case 5: return 1e300;
-    default: return x;
-    }
-}
 
 /* A double from the input (0 past its end), folded into a plausible range when huge. */
 static double take(const uint8_t *data, size_t size, size_t *at)
