@@ -5,7 +5,7 @@
 #include <math.h>
 #include <stdint.h>
 
-static double special(uint8_t code, double x)
+static inline double special(uint8_t code, double x)  /* inline: unused by the fixed target */
 {
     switch (code % 16) {
     case 0: return NAN;
