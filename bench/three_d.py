@@ -121,10 +121,11 @@ def flight(job: tuple[str, dict[str, Any], dict[str, Any], str]) -> dict[str, An
             "tracking_rms_m", "final_error_m", "max_thrust_cmd_n", "min_thrust_cmd_n",
             "max_tilt_cmd_rad", "disturbance_estimate_final_mps2", "status_counts", "ticks")
     row = {"flight": name, "plant": plant, **{k: figures.get(k) for k in keep}}
-    if spec.vehicle.thrust_max_n is not None:
-        row["thrust_within"] = (spec.vehicle.thrust_min_n <= figures["min_thrust_cmd_n"]
-                                and figures["max_thrust_cmd_n"] <= spec.vehicle.thrust_max_n)
-        row["tilt_within"] = figures["max_tilt_cmd_rad"] <= spec.vehicle.max_tilt_rad
+    limits = spec.vehicle.limits()
+    if limits is not None:
+        row["thrust_within"] = (limits[0] <= figures["min_thrust_cmd_n"]
+                                and figures["max_thrust_cmd_n"] <= limits[1])
+        row["tilt_within"] = figures["max_tilt_cmd_rad"] <= limits[2]
     return row
 
 

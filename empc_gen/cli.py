@@ -35,7 +35,7 @@ def describe(spec: Spec, mpqp: MPQP, *, matrices: bool = False) -> str:
     block_diagonal = all(bool(np.all(mpqp.H[a * per_axis:(a + 1) * per_axis, b * per_axis:(
         b + 1) * per_axis] == 0.0)) for a in range(spec.n_axes) for b in range(spec.n_axes)
         if a != b)
-    envelope = (thrust_envelope(spec.vehicle, spec.mpc) if spec.vehicle.thrust_max_n is not None
+    envelope = (thrust_envelope(spec.vehicle, spec.mpc) if spec.vehicle.limits() is not None
                 else None)
     shown: list[tuple[str, str]] = []
     if matrices:

@@ -97,12 +97,12 @@ def controller_report(tree: SearchTree, spec: Spec, lay: Layout,
 
 def _thrust_report(spec: Spec) -> ThrustReport | None:
     """Return a 3-D build's thrust limits and the box's envelope (None for 2-D)."""
-    v = spec.vehicle
-    if v.thrust_min_n is None or v.thrust_max_n is None or v.max_tilt_rad is None:
+    v, limits = spec.vehicle, spec.vehicle.limits()
+    if limits is None:
         return None
     envelope = thrust_envelope(v, spec.mpc)
-    return ThrustReport(mass_kg=v.mass_kg, gravity=v.gravity, thrust_min_n=v.thrust_min_n,
-                        thrust_max_n=v.thrust_max_n, max_tilt_rad=v.max_tilt_rad,
+    return ThrustReport(mass_kg=v.mass_kg, gravity=v.gravity, thrust_min_n=limits[0],
+                        thrust_max_n=limits[1], max_tilt_rad=limits[2],
                         box_thrust_min_n=envelope.thrust_min_n,
                         box_thrust_max_n=envelope.thrust_max_n, box_tilt_rad=envelope.tilt_rad)
 
@@ -243,11 +243,11 @@ def _constants(spec: Spec) -> dict[str, Any]:
 
 def _vehicle_constants(spec: Spec) -> dict[str, str]:
     """Return the 3-D header's vehicle constants (none for the 2-D law)."""
-    v = spec.vehicle
-    if v.thrust_min_n is None or v.thrust_max_n is None or v.max_tilt_rad is None:
+    limits = spec.vehicle.limits()
+    if limits is None:
         return {}
-    return {"thrust_min_c": _si(v.thrust_min_n), "thrust_max_c": _si(v.thrust_max_n),
-            "max_tilt_c": _si(v.max_tilt_rad), "mass_c": _si(v.mass_kg)}
+    return {"thrust_min_c": _si(limits[0]), "thrust_max_c": _si(limits[1]),
+            "max_tilt_c": _si(limits[2]), "mass_c": _si(spec.vehicle.mass_kg)}
 
 
 def _si(value: float) -> str:

@@ -99,6 +99,12 @@ class Vehicle:
     thrust_max_n: float | None = None
     max_tilt_rad: float | None = None
 
+    def limits(self) -> tuple[float, float, float] | None:
+        """Return (thrust_min_n, thrust_max_n, max_tilt_rad), set with three axes, else None."""
+        if self.thrust_min_n is None or self.thrust_max_n is None or self.max_tilt_rad is None:
+            return None
+        return self.thrust_min_n, self.thrust_max_n, self.max_tilt_rad
+
 
 @dataclass(frozen=True)
 class MPCSpec:
@@ -500,18 +506,18 @@ def _vehicle(vt: _Table, mpc: MPCSpec) -> Vehicle:
         raise vt.fail("thrust_min_n" if thrust_min >= mass * gravity else "thrust_max_n",
                       f"the hover thrust m g = {mass * gravity:.6g} N must lie strictly inside "
                       f"[{thrust_min!r}, {thrust_max!r}]")
-    if envelope.thrust_max_n > thrust_max:
-        raise vt.fail("thrust_max_n", f"the acceleration box ({box}) asks for up to "
-                      f"{envelope.thrust_max_n:.6g} N > {thrust_max!r} N; narrow [mpc] "
-                      f"accel_min/accel_max or raise it")
-    if envelope.thrust_min_n < thrust_min:
-        raise vt.fail("thrust_min_n", f"the acceleration box ({box}) asks for down to "
-                      f"{envelope.thrust_min_n:.6g} N < {thrust_min!r} N; lower [mpc] "
-                      f"accel_max z or lower it")
-    if envelope.tilt_rad > tilt:
-        raise vt.fail("max_tilt_rad", f"the acceleration box ({box}) asks for a tilt of up to "
-                      f"{envelope.tilt_rad:.6g} rad > {tilt!r}; narrow [mpc] accel_min/accel_max "
-                      f"x, y or raise it")
+    for key, exceeded, asked, advice in (
+            ("thrust_max_n", envelope.thrust_max_n > thrust_max,
+             f"up to {envelope.thrust_max_n:.6g} N > {thrust_max!r} N",
+             "narrow [mpc] accel_min/accel_max or raise it"),
+            ("thrust_min_n", envelope.thrust_min_n < thrust_min,
+             f"down to {envelope.thrust_min_n:.6g} N < {thrust_min!r} N",
+             "lower [mpc] accel_max z or lower it"),
+            ("max_tilt_rad", envelope.tilt_rad > tilt,
+             f"a tilt of up to {envelope.tilt_rad:.6g} rad > {tilt!r}",
+             "narrow [mpc] accel_min/accel_max x, y or raise it")):
+        if exceeded:
+            raise vt.fail(key, f"the acceleration box ({box}) asks for {asked}; {advice}")
     return vehicle
 
 

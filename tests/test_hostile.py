@@ -165,26 +165,33 @@ BUILDS = [{"real": "float32"}, {"real": "float64"}, {"outputs": "first_move"},
 FIXED_FLAGS = ["-DCTL_FIXED", f"-DCTL_ACCEL_Q16={3 * 2**16}"]  # the paper: |a| <= 3 m/s^2
 
 
+def run_fuzzer(tmp_path: Path, out: Path, target: str, flags: list[str], *, runs: int,
+               max_len: int, seed: int) -> None:
+    """Build tests/c/<target> with a build's C under ASan, UBSan and libFuzzer; run it clean."""
+    exe = tmp_path / "fuzz"
+    subprocess.run(["clang", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
+                    "-fno-sanitize-recover=all", '-DCTL_HEADER="empc_internal.h"',
+                    "-DCTL_PREFIX=empc_", "-DCTL_TABLES=empc_tables", *flags, "-I", str(out),
+                    str(REPO / "tests" / "c" / target), str(out / "empc.c"),
+                    str(out / "empc_data.c"), "-lm", "-o", str(exe)],
+                   check=True, capture_output=True)
+    proc = subprocess.run([str(exe), f"-runs={runs}", f"-max_len={max_len}", f"-seed={seed}"],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"Done {runs} runs" in proc.stderr
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("clang") is None, reason="clang (libFuzzer) not installed")
 @pytest.mark.parametrize("codegen", BUILDS, ids=lambda c: "-".join(c.values()))
 def test_libfuzzer_under_asan_and_ubsan(tmp_path: Path, codegen: dict[str, str]) -> None:
     """A short run here; `make fuzz` runs millions of inputs per build."""
     out = _build(tmp_path, **codegen)
-    exe = tmp_path / "fuzz"
     fixed = codegen.get("real") == "fixed"
     for variant_flags in ([[], ["-DEMPC_WIDE=0"]] if fixed else [[]]):  # int64 / int32 sums
-        subprocess.run(["clang", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
-                        "-fno-sanitize-recover=all", '-DCTL_HEADER="empc_internal.h"',
-                        "-DCTL_PREFIX=empc_", "-DCTL_TABLES=empc_tables", "-DCTL_N_THETA=12",
-                        "-DCTL_N_Z=6", *(FIXED_FLAGS if fixed else []), *variant_flags,
-                        "-I", str(out), str(REPO / "tests" / "c" / "fuzz_controller.c"),
-                        str(out / "empc.c"), str(out / "empc_data.c"), "-lm", "-o", str(exe)],
-                       check=True, capture_output=True)
-        proc = subprocess.run([str(exe), "-runs=100000", "-max_len=256", "-seed=1"],
-                              capture_output=True, text=True, cwd=tmp_path)
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        assert "Done 100000 runs" in proc.stderr
+        run_fuzzer(tmp_path, out, "fuzz_controller.c",
+                   ["-DCTL_N_THETA=12", "-DCTL_N_Z=6", *(FIXED_FLAGS if fixed else []),
+                    *variant_flags], runs=100000, max_len=256, seed=1)
 
 
 @pytest.mark.slow
@@ -224,14 +231,5 @@ def test_libfuzzer_drives_the_stateful_step_and_the_window(tmp_path: Path, build
     data["codegen"].update(codegen)
     spec = parse_spec(data, source=build)
     out = write_directory(render_files(build_tree(solved(spec), spec), spec), tmp_path / "c")
-    exe = tmp_path / "fuzz"
-    subprocess.run(["clang", "-g", "-O1", "-fsanitize=fuzzer,address,undefined",
-                    "-fno-sanitize-recover=all", '-DCTL_HEADER="empc_internal.h"',
-                    "-DCTL_PREFIX=empc_", "-DCTL_UPPER=EMPC", "-DCTL_TABLES=empc_tables",
-                    "-I", str(out), str(REPO / "tests" / "c" / "fuzz_stateful.c"),
-                    str(out / "empc.c"), str(out / "empc_data.c"), "-lm", "-o", str(exe)],
-                   check=True, capture_output=True)
-    proc = subprocess.run([str(exe), "-runs=40000", "-max_len=4096", "-seed=2"],
-                          capture_output=True, text=True, cwd=tmp_path)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "Done 40000 runs" in proc.stderr
+    run_fuzzer(tmp_path, out, "fuzz_stateful.c", ["-DCTL_UPPER=EMPC"], runs=40000,
+               max_len=4096, seed=2)

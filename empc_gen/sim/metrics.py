@@ -92,7 +92,7 @@ def metrics(log: FlightLog, spec: Spec, scenario: Scenario,
         }
     return {
         **estimate,
-        "steady_rms_m": float(np.sqrt(np.mean(error[steady] ** 2))) if steady.any() else None,
+        "steady_rms_m": _rms(error, steady),
         "reference_accel_max_mps2": reference_excess(spec, scenario)[0],
         "rate_hz": spec.codegen.rate_hz,
         "controller": "c",
@@ -101,11 +101,10 @@ def metrics(log: FlightLog, spec: Spec, scenario: Scenario,
         "ticks": len(t),
         "initial_offset_m": float(error[0]),
         "settle_time_s": settle_time,
-        "tracking_rms_m": float(np.sqrt(np.mean(error[window] ** 2))) if window.any() else None,
+        "tracking_rms_m": _rms(error, window),
         "end_peak_error_m": float(error[after].max()) if after.any() else None,
         # Bounded tracking whether or not the 0.2 m band is reached (drag, no integrator).
-        "late_rms_m": (float(np.sqrt(np.mean(error[late] ** 2))) if (late := (
-            t >= t_f / 2) & (t < t_f - horizon)).any() else None),
+        "late_rms_m": _rms(error, (t >= t_f / 2) & (t < t_f - horizon)),
         "final_error_m": float(error[-1]),
         "max_roll_cmd_rad": float(np.abs(log.array("roll_cmd")).max()),
         "max_pitch_cmd_rad": float(np.abs(log.array("pitch_cmd")).max()),
