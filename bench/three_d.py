@@ -62,14 +62,25 @@ def without_z(data: dict[str, Any]) -> dict[str, Any]:
         flat["disturbance"]["bound_mps2"] = flat["disturbance"]["bound_mps2"][:2]
     for key in ("thrust_min_n", "thrust_max_n", "max_tilt_rad"):
         flat["vehicle"].pop(key, None)
+    if "accel_lag_s" in flat["vehicle"]:
+        flat["vehicle"]["accel_lag_s"] = flat["vehicle"]["accel_lag_s"][:2]
     flat.pop("scenario", None)
     return flat
+
+
+def constant_estimator(data: dict[str, Any]) -> dict[str, Any]:
+    """Return a spec document with the constant estimator and no lag model (the delay's)."""
+    doc = copy.deepcopy(data)
+    doc["vehicle"].pop("accel_lag_s", None)
+    doc.get("disturbance", {}).pop("model", None)
+    return doc
 
 
 def paper_as_3d(helix: dict[str, Any]) -> dict[str, Any]:
     """Return the paper's spec with z added: the helix's vehicle and z entries."""
     data = tomllib.loads(PAPER.read_text())
     data["vehicle"] = copy.deepcopy(helix["vehicle"])
+    data["vehicle"].pop("accel_lag_s", None)  # the paper's spec has no estimator to hold it
     for key in ("P", "Q", "R", "accel_min", "accel_max"):
         data["mpc"][key] = [*data["mpc"][key], helix["mpc"][key][2]]
     return data
@@ -90,9 +101,12 @@ def solve_seconds(data: dict[str, Any], repeats: int = 5) -> float:
 def cortex_m4(data: dict[str, Any], tmp: Path) -> list[dict[str, Any]]:
     """Return the Cortex-M4F figures of the helix's float32 builds (empty without gcc)."""
     rows = []
-    for label, codegen in (("full", {}), ("full, delay 1", {"measurement_delay_ticks": 1}),
-                           ("first_move", {"outputs": "first_move"})):
-        doc = copy.deepcopy(data)
+    for label, codegen, constant in (
+            ("full", {}, False), ("full, constant estimator without lag", {}, True),
+            ("full, delay 1, constant estimator without lag", {"measurement_delay_ticks": 1},
+             True),
+            ("first_move", {"outputs": "first_move"}, False)):
+        doc = constant_estimator(data) if constant else copy.deepcopy(data)
         doc["codegen"].update(codegen)
         built = generate(parse_spec(doc, source=str(HELIX)), tmp / f"m4_{len(rows)}",
                          target="cortex-m4f", budgets=False)

@@ -70,6 +70,8 @@ class State:
     disturbance: FloatArray | None
     primed: bool
     earlier: FloatArray  # the commands sent before the last, oldest first: (delay, n_axes)
+    rate: FloatArray | None = None    # the ramp model's r^ (m/s^3)
+    lagged: FloatArray | None = None  # the lag's achieved acceleration a^ (m/s^2)
 
 
 class Controller:
@@ -90,7 +92,10 @@ class Controller:
         self._real = f"{name}_real_t"
         self.n_theta, self.n_z, self.n_ref = report.n_theta, report.n_z, report.n_ref
         self.n_axes = report.n_axes
-        self.has_disturbance = report.disturbance is not None
+        observer = report.disturbance
+        self.has_disturbance = observer is not None
+        self.has_rate = observer is not None and observer.rate_gain is not None
+        self.has_lag = observer is not None and observer.accel_lag_s is not None
         self.delay = report.measurement_delay_ticks
         self.real = RealType(report.real)
         self.dtype = {"float32": np.float32, "float64": np.float64}.get(self.real, np.int32)
@@ -113,7 +118,9 @@ class Controller:
                      else None,
                      primed=bool(s.primed),
                      earlier=np.array([self.from_c(row, "accel") for row in s.earlier])
-                     if self.delay else np.zeros((0, self.n_axes)))
+                     if self.delay else np.zeros((0, self.n_axes)),
+                     rate=np.array(list(s.rate), dtype=float) if self.has_rate else None,
+                     lagged=np.array(list(s.lagged), dtype=float) if self.has_lag else None)
 
     def to_c(self, values: Any, quantity: str) -> NDArray[Any]:
         """Return values as the C type holds them (fixed point: round(x 2^q), saturated)."""

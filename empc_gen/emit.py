@@ -20,7 +20,7 @@ import dataclasses
 import hashlib
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +33,7 @@ from empc_gen.errors import BuildError
 from empc_gen.layout import Layout, layout, table_bytes
 from empc_gen.reference import START_MATCHED
 from empc_gen.report import ControllerReport, MultiplyAdds, ObserverReport, ThrustReport
-from empc_gen.spec import AXES_3D, AXIS_NAMES, ReferenceFit, Spec, thrust_envelope
+from empc_gen.spec import AXES_3D, AXIS_NAMES, DisturbanceModel, ReferenceFit, Spec, thrust_envelope
 from empc_gen.templating import render as render_template
 from empc_gen.tree.empc_file import dumps
 from empc_gen.tree.model import SearchTree
@@ -70,7 +70,7 @@ def controller_report(tree: SearchTree, spec: Spec, lay: Layout,
     per_block = (lay.n_rho * lay.n_block_theta + lay.depth * lay.n_rho
                  + lay.n_block_out * (lay.n_rho + lay.n_block_theta))
     solve_macs = len(tree.d) * tree.n_theta + len(tree.blocks) * per_block
-    observer = estimator.gains(spec)
+    observer, lag = estimator.gains(spec), estimator.lag_model(spec)
     return ControllerReport(
         name=spec.name, generator=f"empc-gen {__version__}", real=real,
         outputs=tree.outputs, n_theta=tree.n_theta, n_z=tree.n_z, regions=tree.n_regions,
@@ -91,8 +91,24 @@ def controller_report(tree: SearchTree, spec: Spec, lay: Layout,
         disturbance=None if observer is None else ObserverReport(
             bound_mps2=tuple(observer.bound), step_s=observer.dt, pole=observer.pole,
             velocity_gain=observer.velocity_gain,
-            disturbance_gain=observer.disturbance_gain),
+            disturbance_gain=observer.disturbance_gain, rate_gain=observer.rate_gain,
+            accel_lag_s=lag.tau if lag is not None else None),
         fixed=plan.report if plan is not None else None, thrust=_thrust_report(spec))
+
+
+def _lag_and_ramp_context(spec: Spec, reals: Callable[[Any], list[str]]) -> dict[str, Any]:
+    """Return the constants of the ramp estimator and of the lag (float builds)."""
+    observer, lag, real = estimator.gains(spec), estimator.lag_model(spec), spec.codegen.real
+    out: dict[str, Any] = {}
+    if observer is not None and observer.rate_gain is not None:
+        out |= {"l3_c": c_real(observer.rate_gain, real),
+                "half_dt_sq_c": c_real(observer.half_step_sq, real),
+                "rate_bound": reals(observer.rate_bound)}
+    if lag is not None:
+        out |= {"lag_tau": reals(lag.tau), "lag_decay": reals(lag.decay),
+                "lag_velocity": reals(lag.velocity_gain), "lead_gain": reals(lag.lead_gain),
+                "lead_points": estimator.JERK_POINTS}
+    return out
 
 
 def _thrust_report(spec: Spec) -> ThrustReport | None:
@@ -155,6 +171,7 @@ def render(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None = None)
         "dt_c": c_real(estimator.step_s(spec), real),
         "half_dt_c": c_real(0.5 * estimator.step_s(spec), real),
         "d_bound": reals(observer.bound) if observer else [],
+        **_lag_and_ramp_context(spec, reals),
         "theta_lb": reals(tree.theta_lb), "theta_ub": reals(tree.theta_ub),
         "domain": matrix(np.hstack([tree.D, tree.d[:, None]])) if len(tree.d) else [],
         "planes": matrix(lay.planes),
@@ -287,6 +304,9 @@ def spec_hash(spec: Spec) -> str:
         del fields["vehicle"][key]  # 2-D specs: the 3-D fields unset, the hash as before
     if fields["mpc"]["reference_fit"] == ReferenceFit.LEAST_SQUARES:
         del fields["mpc"]["reference_fit"]  # the default: the hash as before the field
+    if fields["disturbance"] is not None and fields["disturbance"]["model"] == \
+            DisturbanceModel.CONSTANT:
+        del fields["disturbance"]["model"]  # likewise
     text = json.dumps(fields, sort_keys=True, default=str, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -298,6 +318,9 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
     observer = estimator.gains(spec)
     return {
         "disturbance": observer is not None, "rate_hz": f"{spec.codegen.rate_hz:g}",
+        "ramp": observer is not None and observer.rate_gain is not None,
+        "lag": spec.vehicle.accel_lag_s is not None,
+        "lag_s": ", ".join(f"{t:g}" for t in spec.vehicle.accel_lag_s or ()),
         "delay": spec.codegen.measurement_delay_ticks,
         "bandwidth_hz": (f"{spec.disturbance.bandwidth_hz:g}"
                          if spec.disturbance is not None else ""),

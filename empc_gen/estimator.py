@@ -23,6 +23,26 @@ the one held over the tick before the measurement, k + 1 ticks ago), and theta i
 at the measurement predicted forward over the k commands sent since (`predict`, with the
 estimate d^), so the law acts on where the vehicle is now.
 
+Ramp model (``[disturbance] model = "ramp"``): d moves at a rate r between steps,
+``d_{k+1} = d_k + dt r_k``, so ``v_{k+1} = v_k + dt (u_k + d_k) + dt^2 / 2 r_k``; the
+correction adds ``r^ = r^ + l3 e``. The constant model trails a d that changes at a rate r
+by ``(l1 / l2) r`` (2 / (2 pi f) seconds of it: at 3 Hz a drag of 2.6 m/s^2 turning at
+0.49 rad/s is booked 0.14 m/s^2 off); the ramp model follows it. Its error dynamics'
+polynomial is ``(w + q)^3``, ``w = z - 1``, ``q = 1 - p``, with ``l1 = 1 - p^3``,
+``l2 = 1.5 (1 - p)^2 (1 + p) / dt``, ``l3 = (1 - p)^3 / dt^2`` (three poles at p). r^ is
+clamped to ``|r| <= 2 pi f bound``.
+
+Lag (``[vehicle] accel_lag_s`` = tau per axis): the achieved acceleration a follows the
+command through ``a' = (u - a) / tau``. Over a step with u held, ``a_{k+1} = u + alpha
+(a_k - u)``, ``alpha = exp(-dt / tau)``, and the velocity gains ``dt u + tau (1 - alpha)
+(a_k - u)``: the estimator predicts with that (it keeps a^, the lag's state), so the lag
+is not booked as a disturbance (a constant model without it closes a loop through the
+lag: its estimate and the command chase each other). The step then leads the command by
+the lag, ``u = clamp(law(theta) + tau j_ref)``, j_ref the reference window's jerk at its
+start (`lead`, a sum over theta's reference points), and theta carries the disturbance
+expected when the command takes effect, ``clamp(d^ + tau r^)`` (ramp model). Neither
+goes with a measurement delay or the fixed-point build yet (the spec refuses them).
+
 State machine of ``<name>_step``: the first call after ``<name>_init`` (and the first
 after a failed call) only records (v^ = the measured velocity, d^ kept); a call that
 fails (NaN/Inf, theta outside the domain) leaves v^ and d^ as they were, returns the
@@ -40,7 +60,7 @@ import numpy as np
 from empc_gen.bezier import FloatArray
 from empc_gen.capi import STATUS_NONFINITE, STATUS_OK
 from empc_gen.formulate import theta_from
-from empc_gen.spec import N_AXES, Spec
+from empc_gen.spec import N_AXES, DisturbanceModel, Spec
 
 
 @dataclass(frozen=True)
@@ -52,11 +72,21 @@ class ObserverGains:
     dt : float
         The controller's step, 1 / rate_hz (s), to 24 significant bits (`dyadic`).
     pole : float
-        ``exp(-2 pi bandwidth_hz dt)``, both poles of the error dynamics.
+        ``exp(-2 pi bandwidth_hz dt)``, every pole of the error dynamics (two; three with
+        the ramp model).
     velocity_gain, disturbance_gain : float
-        ``l1 = 1 - pole^2`` and ``l2 = (1 - pole)^2 / dt`` (1/s), to 24 significant bits.
+        ``l1`` and ``l2`` (1/s), to 24 significant bits: ``1 - pole^2`` and
+        ``(1 - pole)^2 / dt`` (constant model), ``1 - pole^3`` and
+        ``1.5 (1 - pole)^2 (1 + pole) / dt`` (ramp model).
     bound : tuple of float
         ``|d| <= bound`` per axis (m/s^2).
+    rate_gain : float or None
+        The ramp model's ``l3 = (1 - pole)^3 / dt^2`` (1/s^2); None for the constant model.
+    rate_bound : tuple of float
+        The ramp model's ``|r| <= 2 pi bandwidth_hz bound`` per axis (m/s^3); empty for
+        the constant model.
+    half_step_sq : float
+        The ramp model's ``dt^2 / 2`` (s^2): its rate's share of the velocity over a step.
     """
 
     dt: float
@@ -64,6 +94,33 @@ class ObserverGains:
     velocity_gain: float
     disturbance_gain: float
     bound: tuple[float, ...]
+    rate_gain: float | None = None
+    rate_bound: tuple[float, ...] = ()
+    half_step_sq: float = 0.0
+
+
+@dataclass(frozen=True)
+class LagModel:
+    """The constants of ``[vehicle] accel_lag_s`` per axis, each to 24 significant bits.
+
+    Attributes
+    ----------
+    tau : tuple of float
+        The lag's time constant (s); 0 on an axis without lag.
+    decay : tuple of float
+        ``alpha = exp(-dt / tau)`` (0 where tau is 0).
+    velocity_gain : tuple of float
+        ``tau (1 - alpha)`` (s): the velocity the lag holds back over a step per m/s^2 of
+        ``a - u``.
+    lead_gain : tuple of float
+        ``tau m (m - 1) (m - 2) / T^3`` (s^-2): the lead per metre of the reference
+        window's ``L3 - 3 L2 + 3 L1 - L0`` (0 for reference_degree < 3: no jerk).
+    """
+
+    tau: tuple[float, ...]
+    decay: tuple[float, ...]
+    velocity_gain: tuple[float, ...]
+    lead_gain: tuple[float, ...]
 
 
 CONSTANT_BITS = 24  # significant bits of the estimator's constants: float32's mantissa
@@ -102,10 +159,51 @@ def gains(spec: Spec) -> ObserverGains | None:
     if spec.disturbance is None:
         return None
     dt = step_s(spec)
-    pole = math.exp(-2.0 * math.pi * spec.disturbance.bandwidth_hz / spec.codegen.rate_hz)
+    omega = 2.0 * math.pi * spec.disturbance.bandwidth_hz
+    pole = math.exp(-omega / spec.codegen.rate_hz)
+    if spec.disturbance.model == DisturbanceModel.RAMP:
+        return ObserverGains(
+            dt=dt, pole=pole, velocity_gain=dyadic(1.0 - pole**3),
+            disturbance_gain=dyadic(1.5 * (1.0 - pole) ** 2 * (1.0 + pole) / dt),
+            bound=spec.disturbance.bound_mps2, rate_gain=dyadic((1.0 - pole) ** 3 / dt**2),
+            rate_bound=tuple(dyadic(omega * b) for b in spec.disturbance.bound_mps2),
+            half_step_sq=dyadic(0.5 * dt * dt))
     return ObserverGains(dt=dt, pole=pole, velocity_gain=dyadic(1.0 - pole * pole),
                          disturbance_gain=dyadic((1.0 - pole) ** 2 / dt),
                          bound=spec.disturbance.bound_mps2)
+
+
+JERK_POINTS = 4  # the third difference L3 - 3 L2 + 3 L1 - L0 takes the first four points
+
+
+def lag_model(spec: Spec) -> LagModel | None:
+    """Return the lag's constants, or None without ``[vehicle] accel_lag_s``."""
+    if spec.vehicle.accel_lag_s is None:
+        return None
+    dt, m, horizon = step_s(spec), spec.mpc.reference_degree, spec.mpc.horizon_s
+    tau = tuple(dyadic(t) for t in spec.vehicle.accel_lag_s)
+    decay = tuple(dyadic(math.exp(-dt / t)) if t > 0 else 0.0 for t in tau)
+    jerk = m * (m - 1) * (m - 2) / horizon**3 if m >= JERK_POINTS - 1 else 0.0
+    return LagModel(tau=tau, decay=decay,
+                    velocity_gain=tuple(dyadic(t * (1.0 - a))
+                                        for t, a in zip(tau, decay, strict=True)),
+                    lead_gain=tuple(dyadic(t * jerk) for t in tau))
+
+
+def lead(spec: Spec, lag: LagModel, theta: FloatArray) -> FloatArray:
+    """Return the command's lead per axis, ``tau j_ref``: the lag times the window's jerk.
+
+    ``j_ref = m (m - 1) (m - 2) / T^3 (L3 - 3 L2 + 3 L1 - L0)`` at the window's start,
+    summed in the C's order.
+    """
+    n_ref = spec.mpc.reference_degree + 1
+    out = np.zeros(spec.n_axes)
+    if n_ref < JERK_POINTS:
+        return out
+    for axis in range(spec.n_axes):
+        L = theta[axis * n_ref: axis * n_ref + JERK_POINTS]
+        out[axis] = lag.lead_gain[axis] * ((L[3] - L[0]) + 3.0 * (L[1] - L[2]))
+    return out
 
 
 @dataclass
@@ -115,7 +213,8 @@ class StepState:
     The defaults are the paper's two axes; `StepLogic` sizes them for its spec.
 
     ``command`` is the command sent last; ``earlier`` (one row per tick of measurement
-    delay, oldest first) the ones sent before it.
+    delay, oldest first) the ones sent before it; ``rate`` the ramp model's r^ and
+    ``lagged`` the lag's a^ (zero where unused).
     """
 
     command: FloatArray = field(default_factory=lambda: np.zeros(N_AXES))
@@ -123,6 +222,8 @@ class StepState:
     disturbance: FloatArray = field(default_factory=lambda: np.zeros(N_AXES))
     primed: bool = False
     earlier: FloatArray = field(default_factory=lambda: np.zeros((0, N_AXES)))
+    rate: FloatArray = field(default_factory=lambda: np.zeros(N_AXES))
+    lagged: FloatArray = field(default_factory=lambda: np.zeros(N_AXES))
 
     def record(self, command: FloatArray) -> None:
         """Shift the command history by one tick: ``command`` is now the last sent."""
@@ -168,17 +269,55 @@ def step_theta(spec: Spec, position: FloatArray, velocity: FloatArray, reference
     return theta_from(np.r_[now], reference, spec, disturbance)
 
 
-def update(state: StepState, velocity: FloatArray, g: ObserverGains) -> tuple[
-        FloatArray, FloatArray]:
-    """Return the estimate (v^, d^) after a measured velocity (not yet committed)."""
+@dataclass(frozen=True)
+class Estimate:
+    """The estimator's state after one measurement: v^, d^, r^ (ramp) and a^ (lag)."""
+
+    velocity: FloatArray
+    disturbance: FloatArray
+    rate: FloatArray
+    lagged: FloatArray
+
+
+def update(state: StepState, velocity: FloatArray, g: ObserverGains,
+           lag: LagModel | None = None) -> Estimate:
+    """Return the estimate after a measured velocity (not yet committed).
+
+    The terms of the ramp and of the lag are added only where the spec has them, so the
+    constant model without lag is the same arithmetic as before they existed.
+    """
     velocity = np.asarray(velocity, dtype=float)
+    u = state.before_measurement()
     if not state.primed:
-        return velocity.copy(), state.disturbance.copy()
-    predicted = state.velocity + g.dt * (state.before_measurement() + state.disturbance)
+        return Estimate(velocity.copy(), state.disturbance.copy(), state.rate.copy(), u)
+    predicted = state.velocity + g.dt * (u + state.disturbance)
+    lagged = u
+    if lag is not None:
+        held = state.lagged - u
+        predicted = predicted + np.array(lag.velocity_gain) * held
+        lagged = u + np.array(lag.decay) * held
+    if g.rate_gain is not None:
+        predicted = predicted + g.half_step_sq * state.rate
     innovation = velocity - predicted
     bound = np.array(g.bound)
-    d = np.clip(state.disturbance + g.disturbance_gain * innovation, -bound, bound)
-    return predicted + g.velocity_gain * innovation, d
+    moved = state.disturbance if g.rate_gain is None else state.disturbance + g.dt * state.rate
+    d = np.clip(moved + g.disturbance_gain * innovation, -bound, bound)
+    rate = state.rate.copy()
+    if g.rate_gain is not None:
+        rate_bound = np.array(g.rate_bound)
+        rate = np.clip(state.rate + g.rate_gain * innovation, -rate_bound, rate_bound)
+    return Estimate(predicted + g.velocity_gain * innovation, d, rate, lagged)
+
+
+def theta_disturbance(estimate: Estimate, g: ObserverGains,
+                      lag: LagModel | None) -> FloatArray:
+    """Return the d theta carries: d^, or with the ramp and a lag ``clamp(d^ + tau r^)``."""
+    if g.rate_gain is None or lag is None:
+        return estimate.disturbance
+    bound = np.array(g.bound)
+    ahead: FloatArray = np.clip(estimate.disturbance + np.array(lag.tau) * estimate.rate,
+                                -bound, bound)
+    return ahead
 
 
 FirstMove = Callable[[FloatArray], tuple[int, FloatArray]]
@@ -196,6 +335,7 @@ class StepLogic:
         self.spec = spec
         self.first_move = first_move
         self.gains = gains(spec)
+        self.lag = lag_model(spec)
         self.delay = spec.codegen.measurement_delay_ticks
         self.state = self._fresh()
         self.theta: FloatArray | None = None  # the last theta formed
@@ -203,7 +343,8 @@ class StepLogic:
     def _fresh(self) -> StepState:
         n = self.spec.n_axes
         return StepState(command=np.zeros(n), velocity=np.zeros(n), disturbance=np.zeros(n),
-                         earlier=np.zeros((self.delay, n)))
+                         earlier=np.zeros((self.delay, n)), rate=np.zeros(n),
+                         lagged=np.zeros(n))
 
     def init(self) -> None:
         """``<name>_init``: forget everything."""
@@ -212,10 +353,12 @@ class StepLogic:
     def step(self, position: FloatArray, velocity: FloatArray, yaw: float,
              reference: FloatArray) -> tuple[int, FloatArray]:
         """Return (status, u) and update the state as ``<name>_step`` does."""
-        v_est, d_est = (update(self.state, velocity, self.gains) if self.gains is not None
-                        else (None, None))
+        estimate = (update(self.state, velocity, self.gains, self.lag)
+                    if self.gains is not None else None)
         theta = step_theta(self.spec, position, velocity, reference,
-                           self.state.since_measurement(), d_est)
+                           self.state.since_measurement(),
+                           None if estimate is None or self.gains is None
+                           else theta_disturbance(estimate, self.gains, self.lag))
         self.theta = theta
         hover = np.zeros(self.spec.n_axes)
         status, u = (self.first_move(theta) if np.isfinite(yaw)
@@ -224,8 +367,18 @@ class StepLogic:
             self.state.record(hover)
             self.state.primed = False
             return status, hover
+        if self.lag is not None:
+            u = led(self.spec, self.lag, theta, u)
         self.state.record(u)
-        if v_est is not None and d_est is not None:
-            self.state.velocity, self.state.disturbance = v_est, d_est
+        if estimate is not None:
+            self.state.velocity, self.state.disturbance = estimate.velocity, estimate.disturbance
+            self.state.rate, self.state.lagged = estimate.rate, estimate.lagged
         self.state.primed = True
         return status, np.asarray(u, dtype=float)
+
+
+def led(spec: Spec, lag: LagModel, theta: FloatArray, u: FloatArray) -> FloatArray:
+    """Return the command sent: the law's first move u plus the lead, clamped to the box."""
+    sent: FloatArray = np.clip(np.asarray(u, dtype=float) + lead(spec, lag, theta),
+                               np.array(spec.mpc.accel_min), np.array(spec.mpc.accel_max))
+    return sent

@@ -13,6 +13,8 @@ simulation flies beside the C.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from empc_gen.bezier import FloatArray
@@ -78,3 +80,44 @@ def attitude_3d(accel: FloatArray, yaw: float, mass: float, gravity: float) -> t
     h = float(np.hypot(fx, up))
     q = quaternion(half_angle(cr, sr), half_angle(up / h, fx / h), half_angle(c, s))
     return float(np.arcsin(sr)), float(np.arctan(fx / up)), thrust, q
+
+
+@dataclass(frozen=True)
+class ThrustEnvelope:
+    """The thrust and tilt that the commands of a 3-D acceleration box can ask for.
+
+    Attributes
+    ----------
+    thrust_min_n, thrust_max_n : float
+        The least and the largest ``m |g e3 - u|`` over the box (N).
+    tilt_rad : float
+        The largest angle between ``g e3 - u`` and the vertical over the box (rad).
+    """
+
+    thrust_min_n: float
+    thrust_max_n: float
+    tilt_rad: float
+
+
+def box_envelope(mass_kg: float, gravity: float, accel_min: tuple[float, ...],
+                 accel_max: tuple[float, ...]) -> ThrustEnvelope:
+    """Return the thrust range and largest tilt that commands u in a 3-D box ask for (eq. 5).
+
+    The thrust ``m |g e3 - u|`` is a convex function of u, so its largest value over the
+    box is at a corner and its least at the box's point nearest ``g e3``; the tilt
+    ``atan(|u_xy| / (g - u_z))`` grows with ``|u_xy|`` and with ``u_z``, so its largest
+    value is at a corner too (infinite where ``u_z >= g``: no upward thrust).
+    """
+    lo, hi, g, m = np.array(accel_min), np.array(accel_max), gravity, mass_kg
+    down = np.array([0.0, 0.0, g])
+    corners = np.array(np.meshgrid(*zip(lo, hi, strict=True), indexing="ij")).reshape(3, -1).T
+    nearest = np.clip(down, lo, hi)
+    vertical = g - corners[:, 2]
+    with np.errstate(over="ignore"):  # a box of 1e300 m/s^2 asks for an infinite thrust
+        horizontal = np.hypot(corners[:, 0], corners[:, 1])
+        tilt = np.where(vertical > 0, np.arctan2(horizontal, np.maximum(vertical, 1e-300)),
+                        np.inf)
+        return ThrustEnvelope(thrust_min_n=float(m * np.linalg.norm(down - nearest)),
+                              thrust_max_n=float(m * np.max(np.linalg.norm(down - corners,
+                                                                           axis=1))),
+                              tilt_rad=float(np.max(tilt)))

@@ -158,6 +158,8 @@ class ObserverReport:
     pole: float
     velocity_gain: float
     disturbance_gain: float
+    rate_gain: float | None = None            # the ramp model's l3; absent: constant d
+    accel_lag_s: tuple[float, ...] | None = None  # [vehicle] accel_lag_s, as the step has it
 
 
 # ------------------------------------------------------------------------- fixed point

@@ -14,9 +14,8 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from empc_gen.errors import SpecError
+from empc_gen.flatness import ThrustEnvelope, box_envelope
 
 
 class RealType(StrEnum):
@@ -55,11 +54,19 @@ class ReferenceFit(StrEnum):
     START_MATCHED = "start_matched"  # the reference's position, velocity, acceleration at t
 
 
+class DisturbanceModel(StrEnum):
+    """``[disturbance] model``: what the estimator assumes of d between steps."""
+
+    CONSTANT = "constant"  # d_{k+1} = d_k
+    RAMP = "ramp"          # d_{k+1} = d_k + dt r_k, r estimated too
+
+
 # The members compare equal to their strings (StrEnum), so "fixed" == RealType.FIXED.
 REAL_TYPES: tuple[str, ...] = tuple(RealType)
 ACCELERATION_COSTS: tuple[str, ...] = tuple(AccelerationCost)
 CONSTRAINTS: tuple[str, ...] = tuple(Constraints)
 REFERENCE_FITS: tuple[str, ...] = tuple(ReferenceFit)
+DISTURBANCE_MODELS: tuple[str, ...] = tuple(DisturbanceModel)
 _C_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _C_KEYWORDS = frozenset({
     "auto", "break", "case", "char", "const", "continue", "default", "do", "double", "else",
@@ -91,6 +98,11 @@ class Vehicle:
         The collective thrust's range (N); with three axes only.
     max_tilt_rad : float or None
         The largest tilt of the thrust from the vertical (rad); with three axes only.
+    accel_lag_s : tuple of float or None
+        Per axis, the time constant (s) of a first-order lag from the commanded to the
+        achieved acceleration (the attitude loop's, horizontally; the motors', vertically);
+        None (the default): the acceleration follows the command within the step.
+        `empc_gen.estimator` says what the step does with it.
     """
 
     mass_kg: float
@@ -98,6 +110,7 @@ class Vehicle:
     thrust_min_n: float | None = None
     thrust_max_n: float | None = None
     max_tilt_rad: float | None = None
+    accel_lag_s: tuple[float, ...] | None = None
 
     def limits(self) -> tuple[float, float, float] | None:
         """Return (thrust_min_n, thrust_max_n, max_tilt_rad), set with three axes, else None."""
@@ -183,10 +196,15 @@ class Disturbance:
         ``|d| <= bound`` per axis: the domain of d, and the estimate is clamped to it.
     bandwidth_hz : float
         The estimator's bandwidth.
+    model : {"constant", "ramp"}
+        What the estimator assumes of d between steps: constant (it trails a d that
+        changes at a rate r by about ``r / (pi bandwidth_hz)``), or moving at a rate it
+        also estimates (a third pole; a drag turning with the velocity is followed).
     """
 
     bound_mps2: tuple[float, ...]
     bandwidth_hz: float
+    model: DisturbanceModel = DisturbanceModel.CONSTANT
 
 
 @dataclass(frozen=True)
@@ -247,6 +265,7 @@ class Codegen:
 
 DEFAULT_MAX_REGIONS = 20_000
 MAX_DELAY_TICKS = 10
+MAX_LAG_S = 0.5  # [vehicle] accel_lag_s: an attitude loop's or the motors' lag
 
 
 @dataclass(frozen=True)
@@ -415,6 +434,15 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
                         f"yet (its eq. 5 is the level-altitude CORDIC); use float32 or float64")
     disturbance = (_disturbance(top.table("disturbance"), mpc, codegen)
                    if "disturbance" in top.data else None)
+    _lag_and_ramp(vehicle, disturbance, codegen, source)
+    if codegen.real == RealType.FIXED:
+        for field, given in (("[vehicle] accel_lag_s", vehicle.accel_lag_s is not None),
+                             ("[disturbance] model = \"ramp\"", disturbance is not None
+                              and disturbance.model == DisturbanceModel.RAMP)):
+            if given:
+                raise SpecError(f"{source}: {field} is not available with [codegen] real = "
+                                f"\"fixed\" (its error bound is derived for the constant "
+                                f"estimator without lag); use float32 or float64")
     solver = _solver(top.table("solver")) if "solver" in top.data else SolverSpec()
     top.raw("scenario")  # the flight scenario, validated by empc_gen.sim.scenario
     top.finish()
@@ -486,20 +514,27 @@ _THRUST_FIELDS = ("thrust_min_n", "thrust_max_n", "max_tilt_rad")
 def _vehicle(vt: _Table, mpc: MPCSpec) -> Vehicle:
     """Validate ``[vehicle]``; with three axes, the thrust range and tilt against the box."""
     mass, gravity = vt.number("mass_kg", positive=True), vt.number("gravity", positive=True)
+    lag = (vt.axes("accel_lag_s", count=mpc.n_axes, why=" as [mpc] P has")
+           if "accel_lag_s" in vt.data else None)
+    for axis, tau in enumerate(lag or ()):
+        if not 0.0 <= tau <= MAX_LAG_S:
+            raise vt.fail("accel_lag_s", f"must be in [0, {MAX_LAG_S:g}] s on every axis (a "
+                          f"lag of the attitude loop or the motors, far below the horizon); "
+                          f"axis {AXIS_NAMES[axis]}: {tau!r}")
     if mpc.n_axes == N_AXES:
         for key in _THRUST_FIELDS:
             if key in vt.data:
                 raise vt.fail(key, "only with three axes ([mpc] lists of 3: x, y, z): the 2-D "
                               "law leaves the altitude and the thrust to the vehicle")
         vt.finish()
-        return Vehicle(mass_kg=mass, gravity=gravity)
+        return Vehicle(mass_kg=mass, gravity=gravity, accel_lag_s=lag)
     thrust_min = vt.number("thrust_min_n", minimum=0.0, why_min="a thrust")
     thrust_max = vt.number("thrust_max_n", positive=True)
     tilt = vt.number("max_tilt_rad", positive=True, maximum=1.5,
                      why="the thrust must keep lifting: less than pi/2 from the vertical")
     vt.finish()
     vehicle = Vehicle(mass_kg=mass, gravity=gravity, thrust_min_n=thrust_min,
-                      thrust_max_n=thrust_max, max_tilt_rad=tilt)
+                      thrust_max_n=thrust_max, max_tilt_rad=tilt, accel_lag_s=lag)
     envelope = thrust_envelope(vehicle, mpc)
     box = f"accel_min {list(mpc.accel_min)}, accel_max {list(mpc.accel_max)}"
     if not thrust_min < mass * gravity < thrust_max:
@@ -521,45 +556,9 @@ def _vehicle(vt: _Table, mpc: MPCSpec) -> Vehicle:
     return vehicle
 
 
-@dataclass(frozen=True)
-class ThrustEnvelope:
-    """The thrust and tilt that the commands of a 3-D acceleration box can ask for.
-
-    Attributes
-    ----------
-    thrust_min_n, thrust_max_n : float
-        The least and the largest ``m |g e3 - u|`` over the box (N).
-    tilt_rad : float
-        The largest angle between ``g e3 - u`` and the vertical over the box (rad).
-    """
-
-    thrust_min_n: float
-    thrust_max_n: float
-    tilt_rad: float
-
-
 def thrust_envelope(vehicle: Vehicle, mpc: MPCSpec) -> ThrustEnvelope:
-    """Return the thrust range and largest tilt that commands u in the box ask for (eq. 5).
-
-    The thrust ``m |g e3 - u|`` is a convex function of u, so its largest value over the
-    box is at a corner and its least at the box's point nearest ``g e3``; the tilt
-    ``atan(|u_xy| / (g - u_z))`` grows with ``|u_xy|`` and with ``u_z``, so its largest
-    value is at a corner too (infinite where ``u_z >= g``: no upward thrust).
-    """
-    lo, hi, g, m = np.array(mpc.accel_min), np.array(mpc.accel_max), vehicle.gravity, \
-        vehicle.mass_kg
-    gravity = np.array([0.0, 0.0, g])
-    corners = np.array(np.meshgrid(*zip(lo, hi, strict=True), indexing="ij")).reshape(3, -1).T
-    nearest = np.clip(gravity, lo, hi)
-    vertical = g - corners[:, 2]
-    with np.errstate(over="ignore"):  # a box of 1e300 m/s^2 asks for an infinite thrust
-        horizontal = np.hypot(corners[:, 0], corners[:, 1])
-        tilt = np.where(vertical > 0, np.arctan2(horizontal, np.maximum(vertical, 1e-300)),
-                        np.inf)
-        return ThrustEnvelope(thrust_min_n=float(m * np.linalg.norm(gravity - nearest)),
-                              thrust_max_n=float(m * np.max(np.linalg.norm(gravity - corners,
-                                                                           axis=1))),
-                              tilt_rad=float(np.max(tilt)))
+    """Return the thrust range and largest tilt the box's commands ask for (`box_envelope`)."""
+    return box_envelope(vehicle.mass_kg, vehicle.gravity, mpc.accel_min, mpc.accel_max)
 
 
 def _domain(dt: _Table) -> Domain:
@@ -610,8 +609,26 @@ def _disturbance(dst: _Table, mpc: MPCSpec, codegen: Codegen) -> Disturbance:
     if bandwidth > codegen.rate_hz / 10.0:
         raise dst.fail("bandwidth_hz", f"must be <= rate_hz / 10 = {codegen.rate_hz / 10:g} "
                        f"(ten samples per period of the estimator), got {bandwidth!r}")
+    model = dst.string("model") if "model" in dst.data else "constant"
+    if model not in DISTURBANCE_MODELS:
+        raise dst.fail("model", f"must be one of {', '.join(DISTURBANCE_MODELS)}; got {model!r}")
     dst.finish()
-    return Disturbance(bound_mps2=bound, bandwidth_hz=bandwidth)
+    return Disturbance(bound_mps2=bound, bandwidth_hz=bandwidth, model=DisturbanceModel(model))
+
+
+def _lag_and_ramp(vehicle: Vehicle, disturbance: Disturbance | None, codegen: Codegen,
+                  source: str) -> None:
+    """Refuse what the lag model and the ramp estimator do not go with yet."""
+    ramp = disturbance is not None and disturbance.model == DisturbanceModel.RAMP
+    if vehicle.accel_lag_s is not None and disturbance is None:
+        raise SpecError(f"{source}: [vehicle] accel_lag_s needs [disturbance]: the lag is "
+                        f"modelled in the step's estimator (add [disturbance] or remove it)")
+    if codegen.measurement_delay_ticks and (ramp or vehicle.accel_lag_s is not None):
+        field = "[vehicle] accel_lag_s" if vehicle.accel_lag_s is not None else \
+            "[disturbance] model = \"ramp\""
+        raise SpecError(f"{source}: {field} does not go with [codegen] "
+                        f"measurement_delay_ticks > 0 yet (the delay's prediction has neither "
+                        f"the lag nor the ramp); set one of them back")
 
 
 def _solver(st: _Table) -> SolverSpec:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO, VARIANT_SPECS, case, daqp_solve, solved, spec_3d, variant
+from empc_gen import estimator
 from empc_gen.bezier import bernstein_gram
 from empc_gen.build import load
 from empc_gen.emit import render_files
@@ -102,6 +103,9 @@ def test_step_attitude_and_thrust_reproduce_the_acceleration(compiled) -> None:
         assert command.status == 0
         theta = theta_from(np.r_[position, velocity], reference, spec)
         _, accel = tree.first_move(theta)
+        lag = estimator.lag_model(spec)
+        if lag is not None:  # the lead over the vehicle's lag, after the law
+            accel = estimator.led(spec, lag, theta, accel)
         bound = tree.rounding_bound(theta.astype(np.float32).astype(float)
                                     if u == U32 else theta, u)[tree.move]
         assert np.all(np.abs(command.accel - accel) <= 20 * bound + 1e-4 * (u == U32))

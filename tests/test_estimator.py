@@ -82,7 +82,8 @@ def test_the_step_state_machine() -> None:
 def test_the_compiled_step_is_its_python_twin(tmp_path: Path, example: str, delay: int) -> None:
     """float64 C against StepLogic over 200 ticks of a drifting measurement, with NaN and
     far inputs mid-flight: the same statuses, commands, estimates and history to 1e-12
-    (two implementations of one state machine), in 2-D and 3-D."""
+    (two implementations of one state machine), in 2-D and 3-D; the helix with its ramp
+    estimator and lag model (its rate and lag states too), with a delay without them."""
     import tomllib
 
     from conftest import REPO, dump_toml, solved
@@ -93,6 +94,9 @@ def test_the_compiled_step_is_its_python_twin(tmp_path: Path, example: str, dela
 
     data = tomllib.loads((REPO / "examples" / f"{example}.toml").read_text())
     data["codegen"].update(real="float64", measurement_delay_ticks=delay)
+    if delay:  # the delay's prediction has neither the ramp nor the lag
+        data["vehicle"].pop("accel_lag_s", None)
+        data["disturbance"].pop("model", None)
     (tmp_path / "s.toml").write_text(dump_toml(data))
     spec = load_spec(tmp_path / "s.toml")
     n, n_ref = spec.n_axes, spec.mpc.reference_degree + 1
@@ -120,8 +124,12 @@ def test_the_compiled_step_is_its_python_twin(tmp_path: Path, example: str, dela
         assert np.allclose(command.accel, u, rtol=0, atol=1e-12)
         assert np.allclose(state.disturbance, twin.state.disturbance, rtol=0, atol=1e-12)
         assert np.allclose(state.earlier, twin.state.earlier, rtol=0, atol=1e-12)
+        for mine, theirs in ((state.rate, twin.state.rate), (state.lagged, twin.state.lagged)):
+            assert mine is None or np.allclose(mine, theirs, rtol=0, atol=1e-12)
         assert state.primed == twin.state.primed
     assert statuses == {STATUS_OK, STATUS_NONFINITE, STATUS_DOMAIN}
+    assert (state.rate is not None and state.lagged is not None) == (example == "helix"
+                                                                     and not delay)
 
 
 def test_offset_free_step_failure_keeps_the_estimate(tmp_path: Path) -> None:
@@ -154,3 +162,112 @@ def test_offset_free_step_failure_keeps_the_estimate(tmp_path: Path) -> None:
         controller.step([1.0, -12.0], list(np.random.default_rng(_).uniform(-40, 40, 2)),
                         0.0, reference)
         assert np.all(np.abs(controller.state().disturbance) <= 2.5)
+
+
+def _spec_with(tmp_path: Path, vehicle: dict[str, object], disturbance: dict[str, object]):
+    import tomllib
+
+    from conftest import dump_toml
+
+    data = tomllib.loads(OFFSET_FREE_TOML.read_text())
+    data["vehicle"].update(vehicle)
+    data["disturbance"].update(disturbance)
+    (tmp_path / "s.toml").write_text(dump_toml(data))
+    return load_spec(tmp_path / "s.toml")
+
+
+def test_ramp_gains_put_all_three_poles_of_the_error_dynamics_at_the_bandwidth(
+        tmp_path: Path) -> None:
+    """The current-estimate observer of [v, d, r] (v' = u + d, d' = r): the eigenvalues of
+    (I - L C) A are the triple pole p = exp(-2 pi f / rate); its characteristic polynomial
+    is (z - p)^3 to the constants' 24 bits."""
+    spec = _spec_with(tmp_path, {}, {"model": "ramp"})
+    g = estimator.gains(spec)
+    assert g is not None and g.rate_gain is not None and spec.disturbance is not None
+    dt = g.dt
+    A = np.array([[1.0, dt, dt * dt / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    gain = np.array([[g.velocity_gain], [g.disturbance_gain], [g.rate_gain]])
+    error = (np.eye(3) - gain @ np.array([[1.0, 0.0, 0.0]])) @ A
+    p = math.exp(-2 * math.pi * spec.disturbance.bandwidth_hz / spec.codegen.rate_hz)
+    assert np.allclose(np.poly(error), np.poly([p, p, p]), rtol=0, atol=1e-6)
+    assert np.allclose(np.linalg.eigvals(error), p, rtol=0, atol=1e-2)  # a triple root
+    assert float(np.float32(g.rate_gain)) == g.rate_gain
+
+
+@pytest.mark.parametrize("model", ["constant", "ramp"])
+def test_a_disturbance_moving_at_a_rate_is_trailed_by_the_constant_model_only(
+        tmp_path: Path, model: str) -> None:
+    """v' = u + d(t), d = d0 + r t, u = 0: after twenty time constants the constant model
+    trails d by (l1 / l2) r (its type-1 lag, 2 / (2 pi f) s of the ramp: continuous-time
+    analysis), the ramp model by nothing."""
+    spec = _spec_with(tmp_path, {}, {"model": model, "bandwidth_hz": 2.0})
+    g = estimator.gains(spec)
+    assert g is not None
+    logic = estimator.StepLogic(spec, lambda theta: (STATUS_OK, np.zeros(2)))
+    rate, d0, dt = np.array([0.3, -0.2]), np.array([0.5, 0.4]), g.dt
+    velocity, t = np.zeros(2), 0.0
+    for _ in range(round(20 / (2 * math.pi * 2.0) / dt) + 1):
+        logic.step(np.zeros(2), velocity, 0.0, np.zeros(8))
+        velocity = velocity + dt * (d0 + rate * t) + 0.5 * dt * dt * rate  # exact over a step
+        t += dt
+    trail = (d0 + rate * (t - dt)) - logic.state.disturbance  # d at the last measurement
+    if model == "constant":
+        expected = 2 / (2 * math.pi * 2.0) * rate
+        assert np.allclose(trail, expected, rtol=0.1, atol=0)
+    else:
+        assert np.all(np.abs(trail) < 1e-4 * np.abs(rate))
+        assert np.allclose(logic.state.rate, rate, rtol=1e-3)
+
+
+@pytest.mark.parametrize("with_lag", [True, False])
+def test_the_lag_model_predicts_a_first_order_lag_exactly(tmp_path: Path,
+                                                          with_lag: bool) -> None:
+    """The plant a' = (u - a) / tau, v' = a + d integrated by an ODE solver (rtol 1e-11)
+    under random held commands: with the lag in the model the innovations vanish and d^
+    converges to d; without it the lag is booked as a disturbance."""
+    from scipy.integrate import solve_ivp
+
+    tau = 0.08
+    spec = _spec_with(tmp_path, {"accel_lag_s": [tau, tau]} if with_lag else {}, {})
+    rng = np.random.default_rng(3)
+    commands = iter(rng.uniform(-1.5, 1.5, size=(400, 2)))
+    logic = estimator.StepLogic(spec, lambda theta: (STATUS_OK, next(commands)))
+    g = estimator.gains(spec)
+    assert g is not None
+    d, dt = np.array([0.6, -0.9]), g.dt
+    state = np.zeros(4)                                     # v (2), a (2)
+    errors = []
+    for _ in range(399):
+        _, u = logic.step(np.zeros(2), state[:2], 0.0, np.zeros(8))
+        errors.append(np.abs(logic.state.disturbance - d).max())
+
+        def plant(_t: float, x: np.ndarray, u: np.ndarray = u) -> np.ndarray:
+            return np.r_[x[2:] + d, (u - x[2:]) / tau]
+        state = solve_ivp(plant, (0.0, dt), state, rtol=1e-11, atol=1e-13).y[:, -1]
+    late = max(errors[300:])
+    if with_lag:
+        assert late < 1e-6
+    else:
+        assert late > 0.05
+
+
+def test_the_lead_is_the_lag_times_the_reference_windows_jerk(tmp_path: Path) -> None:
+    """tau j_ref with j_ref the third derivative at t = 0 of the window's Bezier, from a
+    polynomial fitted to the curve's samples (Bernstein sums written out here), to the
+    24 bits the constant keeps."""
+    spec = _spec_with(tmp_path, {"accel_lag_s": [0.07, 0.03]}, {})
+    lag = estimator.lag_model(spec)
+    assert lag is not None
+    m, horizon = spec.mpc.reference_degree, spec.mpc.horizon_s
+    rng = np.random.default_rng(5)
+    theta = rng.normal(0, 3, size=2 * (m + 1) + 4)
+    t = np.linspace(0, horizon, 40)
+    for axis, tau in enumerate((0.07, 0.03)):
+        points = theta[axis * (m + 1):(axis + 1) * (m + 1)]
+        s = t / horizon
+        curve = sum(math.comb(m, k) * s**k * (1 - s) ** (m - k) * points[k]
+                    for k in range(m + 1))
+        jerk = np.polyder(np.polyfit(t, curve, m), 3)
+        expected = tau * np.polyval(jerk, 0.0)
+        assert abs(estimator.lead(spec, lag, theta)[axis] - expected) <= 2.0**-22 * (
+            1e-3 + abs(expected))

@@ -121,7 +121,7 @@ def test_3d_minimiser_equals_paper_problem(scale: float) -> None:
 
     spec = spec_3d(constraints="check_points", check_points=6, acceleration_cost="absolute",
                    P=[2.0, 3.0, 1.0], Q=[20.0, 5.0, 8.0], R=[0.5, 1.0, 2.0],
-                   accel_min=[-6.0, -5.0, -4.0], accel_max=[6.0, 4.0, 3.6])
+                   accel_min=[-6.0, -5.0, -4.5], accel_max=[6.0, 4.5, 4.0])
     mpqp = formulate(spec)
     assert (mpqp.n_theta, mpqp.n_z) == (3 * 4 + 3 * 2 + 3, 9)
     rng = np.random.default_rng(7)

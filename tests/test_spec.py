@@ -115,6 +115,10 @@ OFFSET_FREE = [
     (("mpc", "constraints"), "everywhere", ["[mpc] constraints", "hull", "'everywhere'"]),
     (("mpc", "acceleration_cost"), "relative",
      ["[mpc] acceleration_cost", "deviation", "'relative'"]),
+    (("vehicle", "accel_lag_s"), [0.1], ["[vehicle] accel_lag_s", "2 numbers"]),
+    (("vehicle", "accel_lag_s"), [0.1, -0.01], ["[vehicle] accel_lag_s", "[0, 0.5]", "axis y"]),
+    (("vehicle", "accel_lag_s"), [0.6, 0.1], ["[vehicle] accel_lag_s", "axis x", "0.6"]),
+    (("disturbance", "model"), "linear", ["[disturbance] model", "ramp", "'linear'"]),
 ]
 
 
@@ -256,3 +260,37 @@ def test_thrust_envelope_against_a_dense_sample_of_the_box() -> None:
         assert env.thrust_max_n == pytest.approx(thrust.max(), rel=1e-12)
         assert env.thrust_min_n == pytest.approx(thrust.min(), rel=1e-12)
         assert env.tilt_rad == pytest.approx(tilt.max(), rel=1e-12)
+
+
+@pytest.mark.parametrize(("changes", "words"), [
+    ({"vehicle": {"accel_lag_s": [0.05, 0.05]}, "disturbance": None},
+     ["[vehicle] accel_lag_s", "needs [disturbance]"]),
+    ({"vehicle": {"accel_lag_s": [0.05, 0.05]}, "codegen": {"measurement_delay_ticks": 1}},
+     ["[vehicle] accel_lag_s", "measurement_delay_ticks"]),
+    ({"disturbance": {"model": "ramp"}, "codegen": {"measurement_delay_ticks": 2}},
+     ["[disturbance] model = \"ramp\"", "measurement_delay_ticks"]),
+    ({"disturbance": {"model": "ramp"}, "codegen": {"real": "fixed"}},
+     ["[disturbance] model = \"ramp\"", "fixed"]),
+    ({"vehicle": {"accel_lag_s": [0.05, 0.0]}, "codegen": {"real": "fixed"}},
+     ["[vehicle] accel_lag_s", "fixed"]),
+], ids=["lag-without-disturbance", "lag-with-delay", "ramp-with-delay", "ramp-fixed",
+        "lag-fixed"])
+def test_the_lag_and_the_ramp_refuse_what_they_do_not_go_with(
+        tmp_path: Path, changes: dict[str, Any], words: list[str]) -> None:
+    """One line naming the field and what it conflicts with."""
+    from conftest import OFFSET_FREE_TOML
+
+    data = tomllib.loads(OFFSET_FREE_TOML.read_text())
+    for table, fields in changes.items():
+        if fields is None:
+            del data[table]
+        else:
+            data[table].update(fields)
+    file = tmp_path / "bad.toml"
+    file.write_text(dump_toml(data))
+    with pytest.raises(SpecError) as info:
+        load_spec(file)
+    message = str(info.value)
+    assert "\n" not in message and message.startswith(str(file))
+    for word in words:
+        assert word in message

@@ -19,7 +19,16 @@ from empc_gen.bezier import FloatArray
 from empc_gen.build import Command, State, to_fixed
 from empc_gen.capi import STATUS_DOMAIN, STATUS_OK, UNIT_ROUNDOFF
 from empc_gen.errors import SimulationError
-from empc_gen.estimator import StepLogic, StepState, since_measurement, step_theta, update
+from empc_gen.estimator import (
+    Estimate,
+    StepLogic,
+    StepState,
+    led,
+    since_measurement,
+    step_theta,
+    theta_disturbance,
+    update,
+)
 from empc_gen.sim.controller import StepController
 from empc_gen.sim.sensors import Measurement
 from empc_gen.spec import Spec
@@ -81,11 +90,19 @@ class LawCheck:
         # The law at the C's own theta (its estimate included), within its rounding bound;
         # the C clamps d to the bound as its real type holds it (float32(2.2) > 2.2), one
         # rounding the tolerance covers, so the estimate is clipped to the exact bound.
-        estimate = (np.clip(after.disturbance, -self.bound, self.bound)
-                    if after.disturbance is not None else None)
-        if command.status != STATUS_OK and estimate is not None and self.twin.gains is not None:
-            # a failed step keeps the old estimate; the C formed theta with the updated one
-            estimate = update(_step_state(before), measured.velocity, self.twin.gains)[1]
+        gains, lag = self.twin.gains, self.twin.lag
+        estimate = None
+        if after.disturbance is not None and gains is not None:
+            if command.status != STATUS_OK:
+                # a failed step keeps the old estimate; the C formed theta with the updated one
+                state = update(_step_state(before), measured.velocity, gains, lag)
+            else:
+                zero = np.zeros(len(after.disturbance))
+                state = Estimate(velocity=zero, disturbance=np.clip(after.disturbance,
+                                                                    -self.bound, self.bound),
+                                 rate=after.rate if after.rate is not None else zero,
+                                 lagged=zero)
+            estimate = theta_disturbance(state, gains, lag)
         vector, seen_reference = measured.vector, reference
         if self.fixed is not None:  # the inputs it got: round(x 2^q)
             q = self.fixed.api_q.theta
@@ -97,6 +114,8 @@ class LawCheck:
         theta = step_theta(self.spec, vector[:n], vector[n:], seen_reference,
                            since_measurement(before.earlier, before.command), estimate)
         status, accel_py = self.tree.first_move(theta)
+        if status == STATUS_OK and lag is not None:
+            accel_py = led(self.spec, lag, theta, accel_py)
         if command.status != status and not (
                 {command.status, status} == {STATUS_OK, STATUS_DOMAIN}
                 and abs(domain_margin(self.tree, theta))
@@ -130,7 +149,9 @@ def _step_state(state: State) -> StepState:
                      velocity=state.velocity if state.velocity is not None else zero,
                      disturbance=(state.disturbance if state.disturbance is not None
                                   else zero),
-                     primed=state.primed, earlier=state.earlier)
+                     primed=state.primed, earlier=state.earlier,
+                     rate=state.rate if state.rate is not None else zero,
+                     lagged=state.lagged if state.lagged is not None else zero)
 
 
 def domain_margin(tree: SearchTree, theta: FloatArray) -> float:
