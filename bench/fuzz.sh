@@ -26,12 +26,15 @@ for build in "real=float32" "real=float64" "outputs=first_move" "real=fixed" "re
   (cd "$WORK" && ./fuzz -runs="$RUNS" -max_len=256 2>&1 | grep -E "^Done|ERROR|SUMMARY" | sed "s/^/$build: /")
 done
 # The stateful API (tests/c/fuzz_stateful.c): flights of up to 64 steps on one state, and
-# hostile segments for the reference window; 2-D with the estimator and a delay, and 3-D.
+# hostile segments for the reference window; 2-D with the estimator and a delay, and 3-D
+# with the ramp estimator and the lag (which do not go with a delay).
 for example in paper_offset_free helix; do
-  sed -e 's/^name = .*/name = "empc"/' -e 's/^rate_hz = 50/rate_hz = 50\nmeasurement_delay_ticks = 1/' \
-    "$ROOT/examples/$example.toml" > "$WORK/spec.toml"
+  delay='s/^rate_hz = 50/rate_hz = 50\nmeasurement_delay_ticks = 1/'
+  [ "$example" = helix ] && delay='s/^$//'
+  sed -e 's/^name = .*/name = "empc"/' -e "$delay" "$ROOT/examples/$example.toml" > "$WORK/spec.toml"
   rm -rf "$WORK/c"
-  "$ROOT/.venv/bin/empc-gen" build "$WORK/spec.toml" -o "$WORK/c" > /dev/null 2>&1
+  "$ROOT/.venv/bin/empc-gen" build "$WORK/spec.toml" -o "$WORK/c" > "$WORK/build.log" 2>&1 \
+    || { echo "$example: the build failed:"; cat "$WORK/build.log"; exit 1; }
   clang -g -O1 -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all \
     -DCTL_HEADER='"empc_internal.h"' -DCTL_PREFIX=empc_ -DCTL_UPPER=EMPC -DCTL_TABLES=empc_tables \
     -I "$WORK/c" "$ROOT/tests/c/fuzz_stateful.c" "$WORK/c/empc.c" "$WORK/c/empc_data.c" -lm \

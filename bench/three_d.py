@@ -62,8 +62,9 @@ def without_z(data: dict[str, Any]) -> dict[str, Any]:
         flat["disturbance"]["bound_mps2"] = flat["disturbance"]["bound_mps2"][:2]
     for key in ("thrust_min_n", "thrust_max_n", "max_tilt_rad"):
         flat["vehicle"].pop(key, None)
-    if "accel_lag_s" in flat["vehicle"]:
-        flat["vehicle"]["accel_lag_s"] = flat["vehicle"]["accel_lag_s"][:2]
+    for key in ("accel_lag_s", "lead_s"):
+        if key in flat["vehicle"]:
+            flat["vehicle"][key] = flat["vehicle"][key][:2]
     flat.pop("scenario", None)
     return flat
 
@@ -71,7 +72,8 @@ def without_z(data: dict[str, Any]) -> dict[str, Any]:
 def constant_estimator(data: dict[str, Any]) -> dict[str, Any]:
     """Return a spec document with the constant estimator and no lag model (the delay's)."""
     doc = copy.deepcopy(data)
-    doc["vehicle"].pop("accel_lag_s", None)
+    for key in ("accel_lag_s", "lead_s"):
+        doc["vehicle"].pop(key, None)
     doc.get("disturbance", {}).pop("model", None)
     return doc
 
@@ -80,7 +82,8 @@ def paper_as_3d(helix: dict[str, Any]) -> dict[str, Any]:
     """Return the paper's spec with z added: the helix's vehicle and z entries."""
     data = tomllib.loads(PAPER.read_text())
     data["vehicle"] = copy.deepcopy(helix["vehicle"])
-    data["vehicle"].pop("accel_lag_s", None)  # the paper's spec has no estimator to hold it
+    for key in ("accel_lag_s", "lead_s"):  # the paper's spec has no estimator to hold them
+        data["vehicle"].pop(key, None)
     for key in ("P", "Q", "R", "accel_min", "accel_max"):
         data["mpc"][key] = [*data["mpc"][key], helix["mpc"][key][2]]
     return data

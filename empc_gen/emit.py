@@ -92,7 +92,8 @@ def controller_report(tree: SearchTree, spec: Spec, lay: Layout,
             bound_mps2=tuple(observer.bound), step_s=observer.dt, pole=observer.pole,
             velocity_gain=observer.velocity_gain,
             disturbance_gain=observer.disturbance_gain, rate_gain=observer.rate_gain,
-            accel_lag_s=lag.tau if lag is not None else None),
+            accel_lag_s=lag.tau if lag is not None else None,
+            lead_s=lag.lead_s if lag is not None and spec.vehicle.lead_s else None),
         fixed=plan.report if plan is not None else None, thrust=_thrust_report(spec))
 
 
@@ -105,7 +106,7 @@ def _lag_and_ramp_context(spec: Spec, reals: Callable[[Any], list[str]]) -> dict
                 "half_dt_sq_c": c_real(observer.half_step_sq, real),
                 "rate_bound": reals(observer.rate_bound)}
     if lag is not None:
-        out |= {"lag_tau": reals(lag.tau), "lag_decay": reals(lag.decay),
+        out |= {"lead_s": reals(lag.lead_s), "lag_decay": reals(lag.decay),
                 "lag_velocity": reals(lag.velocity_gain), "lead_gain": reals(lag.lead_gain),
                 "lead_points": estimator.JERK_POINTS}
     return out
@@ -321,6 +322,8 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "ramp": observer is not None and observer.rate_gain is not None,
         "lag": spec.vehicle.accel_lag_s is not None,
         "lag_s": ", ".join(f"{t:g}" for t in spec.vehicle.accel_lag_s or ()),
+        "lead_list": ", ".join(f"{t:g}" for t in (spec.vehicle.lead_s
+                                                  or spec.vehicle.accel_lag_s or ())),
         "delay": spec.codegen.measurement_delay_ticks,
         "bandwidth_hz": (f"{spec.disturbance.bandwidth_hz:g}"
                          if spec.disturbance is not None else ""),

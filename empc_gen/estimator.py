@@ -38,9 +38,10 @@ command through ``a' = (u - a) / tau``. Over a step with u held, ``a_{k+1} = u +
 (a_k - u)``: the estimator predicts with that (it keeps a^, the lag's state), so the lag
 is not booked as a disturbance (a constant model without it closes a loop through the
 lag: its estimate and the command chase each other). The step then leads the command by
-the lag, ``u = clamp(law(theta) + tau j_ref)``, j_ref the reference window's jerk at its
-start (`lead`, a sum over theta's reference points), and theta carries the disturbance
-expected when the command takes effect, ``clamp(d^ + tau r^)`` (ramp model). Neither
+``lead_s`` (``[vehicle] lead_s``, by default tau), ``u = clamp(law(theta) + lead_s j_ref)``,
+j_ref the reference window's jerk at its start (`lead`, a sum over theta's reference
+points), and theta carries the disturbance expected when the command takes effect,
+``clamp(d^ + lead_s r^)`` (ramp model). Neither
 goes with a measurement delay or the fixed-point build yet (the spec refuses them).
 
 State machine of ``<name>_step``: the first call after ``<name>_init`` (and the first
@@ -112,14 +113,17 @@ class LagModel:
     velocity_gain : tuple of float
         ``tau (1 - alpha)`` (s): the velocity the lag holds back over a step per m/s^2 of
         ``a - u``.
+    lead_s : tuple of float
+        How far ahead the command is led (s): ``[vehicle] lead_s``, by default tau.
     lead_gain : tuple of float
-        ``tau m (m - 1) (m - 2) / T^3`` (s^-2): the lead per metre of the reference
+        ``lead_s m (m - 1) (m - 2) / T^3`` (s^-2): the lead per metre of the reference
         window's ``L3 - 3 L2 + 3 L1 - L0`` (0 for reference_degree < 3: no jerk).
     """
 
     tau: tuple[float, ...]
     decay: tuple[float, ...]
     velocity_gain: tuple[float, ...]
+    lead_s: tuple[float, ...]
     lead_gain: tuple[float, ...]
 
 
@@ -182,16 +186,17 @@ def lag_model(spec: Spec) -> LagModel | None:
         return None
     dt, m, horizon = step_s(spec), spec.mpc.reference_degree, spec.mpc.horizon_s
     tau = tuple(dyadic(t) for t in spec.vehicle.accel_lag_s)
+    lead = tuple(dyadic(t) for t in spec.vehicle.lead_s) if spec.vehicle.lead_s else tau
     decay = tuple(dyadic(math.exp(-dt / t)) if t > 0 else 0.0 for t in tau)
     jerk = m * (m - 1) * (m - 2) / horizon**3 if m >= JERK_POINTS - 1 else 0.0
     return LagModel(tau=tau, decay=decay,
                     velocity_gain=tuple(dyadic(t * (1.0 - a))
                                         for t, a in zip(tau, decay, strict=True)),
-                    lead_gain=tuple(dyadic(t * jerk) for t in tau))
+                    lead_s=lead, lead_gain=tuple(dyadic(t * jerk) for t in lead))
 
 
 def lead(spec: Spec, lag: LagModel, theta: FloatArray) -> FloatArray:
-    """Return the command's lead per axis, ``tau j_ref``: the lag times the window's jerk.
+    """Return the command's lead per axis, ``lead_s j_ref``: the lead times the window's jerk.
 
     ``j_ref = m (m - 1) (m - 2) / T^3 (L3 - 3 L2 + 3 L1 - L0)`` at the window's start,
     summed in the C's order.
@@ -311,11 +316,11 @@ def update(state: StepState, velocity: FloatArray, g: ObserverGains,
 
 def theta_disturbance(estimate: Estimate, g: ObserverGains,
                       lag: LagModel | None) -> FloatArray:
-    """Return the d theta carries: d^, or with the ramp and a lag ``clamp(d^ + tau r^)``."""
+    """Return the d theta carries: d^, or with the ramp and a lag ``clamp(d^ + lead_s r^)``."""
     if g.rate_gain is None or lag is None:
         return estimate.disturbance
     bound = np.array(g.bound)
-    ahead: FloatArray = np.clip(estimate.disturbance + np.array(lag.tau) * estimate.rate,
+    ahead: FloatArray = np.clip(estimate.disturbance + np.array(lag.lead_s) * estimate.rate,
                                 -bound, bound)
     return ahead
 

@@ -160,6 +160,7 @@ class ObserverReport:
     disturbance_gain: float
     rate_gain: float | None = None            # the ramp model's l3; absent: constant d
     accel_lag_s: tuple[float, ...] | None = None  # [vehicle] accel_lag_s, as the step has it
+    lead_s: tuple[float, ...] | None = None       # [vehicle] lead_s where given
 
 
 # ------------------------------------------------------------------------- fixed point

@@ -103,6 +103,9 @@ class Vehicle:
         achieved acceleration (the attitude loop's, horizontally; the motors', vertically);
         None (the default): the acceleration follows the command within the step.
         `empc_gen.estimator` says what the step does with it.
+    lead_s : tuple of float or None
+        Per axis, how far ahead (s) the step leads the command over that lag (the
+        reference's jerk and the disturbance's rate times it); None: accel_lag_s itself.
     """
 
     mass_kg: float
@@ -111,6 +114,7 @@ class Vehicle:
     thrust_max_n: float | None = None
     max_tilt_rad: float | None = None
     accel_lag_s: tuple[float, ...] | None = None
+    lead_s: tuple[float, ...] | None = None
 
     def limits(self) -> tuple[float, float, float] | None:
         """Return (thrust_min_n, thrust_max_n, max_tilt_rad), set with three axes, else None."""
@@ -514,27 +518,31 @@ _THRUST_FIELDS = ("thrust_min_n", "thrust_max_n", "max_tilt_rad")
 def _vehicle(vt: _Table, mpc: MPCSpec) -> Vehicle:
     """Validate ``[vehicle]``; with three axes, the thrust range and tilt against the box."""
     mass, gravity = vt.number("mass_kg", positive=True), vt.number("gravity", positive=True)
-    lag = (vt.axes("accel_lag_s", count=mpc.n_axes, why=" as [mpc] P has")
-           if "accel_lag_s" in vt.data else None)
-    for axis, tau in enumerate(lag or ()):
-        if not 0.0 <= tau <= MAX_LAG_S:
-            raise vt.fail("accel_lag_s", f"must be in [0, {MAX_LAG_S:g}] s on every axis (a "
-                          f"lag of the attitude loop or the motors, far below the horizon); "
-                          f"axis {AXIS_NAMES[axis]}: {tau!r}")
+    lag, lead = (vt.axes(key, count=mpc.n_axes, why=" as [mpc] P has") if key in vt.data
+                 else None for key in ("accel_lag_s", "lead_s"))
+    if lead is not None and lag is None:
+        raise vt.fail("lead_s", "leads the command over [vehicle] accel_lag_s: give that too")
+    for key, values in (("accel_lag_s", lag), ("lead_s", lead)):
+        for axis, tau in enumerate(values or ()):
+            if not 0.0 <= tau <= MAX_LAG_S:
+                raise vt.fail(key, f"must be in [0, {MAX_LAG_S:g}] s on every axis (a lag of "
+                              f"the attitude loop or the motors, far below the horizon); "
+                              f"axis {AXIS_NAMES[axis]}: {tau!r}")
     if mpc.n_axes == N_AXES:
         for key in _THRUST_FIELDS:
             if key in vt.data:
                 raise vt.fail(key, "only with three axes ([mpc] lists of 3: x, y, z): the 2-D "
                               "law leaves the altitude and the thrust to the vehicle")
         vt.finish()
-        return Vehicle(mass_kg=mass, gravity=gravity, accel_lag_s=lag)
+        return Vehicle(mass_kg=mass, gravity=gravity, accel_lag_s=lag, lead_s=lead)
     thrust_min = vt.number("thrust_min_n", minimum=0.0, why_min="a thrust")
     thrust_max = vt.number("thrust_max_n", positive=True)
     tilt = vt.number("max_tilt_rad", positive=True, maximum=1.5,
                      why="the thrust must keep lifting: less than pi/2 from the vertical")
     vt.finish()
     vehicle = Vehicle(mass_kg=mass, gravity=gravity, thrust_min_n=thrust_min,
-                      thrust_max_n=thrust_max, max_tilt_rad=tilt, accel_lag_s=lag)
+                      thrust_max_n=thrust_max, max_tilt_rad=tilt, accel_lag_s=lag,
+                      lead_s=lead)
     envelope = thrust_envelope(vehicle, mpc)
     box = f"accel_min {list(mpc.accel_min)}, accel_max {list(mpc.accel_max)}"
     if not thrust_min < mass * gravity < thrust_max:

@@ -95,7 +95,8 @@ def test_the_compiled_step_is_its_python_twin(tmp_path: Path, example: str, dela
     data = tomllib.loads((REPO / "examples" / f"{example}.toml").read_text())
     data["codegen"].update(real="float64", measurement_delay_ticks=delay)
     if delay:  # the delay's prediction has neither the ramp nor the lag
-        data["vehicle"].pop("accel_lag_s", None)
+        for key in ("accel_lag_s", "lead_s"):
+            data["vehicle"].pop(key, None)
         data["disturbance"].pop("model", None)
     (tmp_path / "s.toml").write_text(dump_toml(data))
     spec = load_spec(tmp_path / "s.toml")
@@ -252,17 +253,17 @@ def test_the_lag_model_predicts_a_first_order_lag_exactly(tmp_path: Path,
 
 
 def test_the_lead_is_the_lag_times_the_reference_windows_jerk(tmp_path: Path) -> None:
-    """tau j_ref with j_ref the third derivative at t = 0 of the window's Bezier, from a
+    """lead_s j_ref with j_ref the third derivative at t = 0 of the window's Bezier, from a
     polynomial fitted to the curve's samples (Bernstein sums written out here), to the
     24 bits the constant keeps."""
-    spec = _spec_with(tmp_path, {"accel_lag_s": [0.07, 0.03]}, {})
+    spec = _spec_with(tmp_path, {"accel_lag_s": [0.07, 0.03], "lead_s": [0.11, 0.02]}, {})
     lag = estimator.lag_model(spec)
     assert lag is not None
     m, horizon = spec.mpc.reference_degree, spec.mpc.horizon_s
     rng = np.random.default_rng(5)
     theta = rng.normal(0, 3, size=2 * (m + 1) + 4)
     t = np.linspace(0, horizon, 40)
-    for axis, tau in enumerate((0.07, 0.03)):
+    for axis, tau in enumerate((0.11, 0.02)):
         points = theta[axis * (m + 1):(axis + 1) * (m + 1)]
         s = t / horizon
         curve = sum(math.comb(m, k) * s**k * (1 - s) ** (m - k) * points[k]

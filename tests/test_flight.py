@@ -353,7 +353,8 @@ def test_the_paper_scenario_flown_by_a_3d_law_holds_the_altitude(tmp_path: Path)
     data = paper_dict()
     helix = helix_dict()
     data["vehicle"] = helix["vehicle"]
-    data["vehicle"].pop("accel_lag_s")  # the paper's spec has no estimator to hold it
+    for key in ("accel_lag_s", "lead_s"):  # the paper's spec has no estimator to hold them
+        data["vehicle"].pop(key)
     for key in ("P", "Q", "R", "accel_min", "accel_max"):
         data["mpc"][key] = [*data["mpc"][key], helix["mpc"][key][2]]
     spec, scenario = parse_spec(data), parse_scenario(data)

@@ -230,7 +230,8 @@ def test_libfuzzer_drives_the_stateful_step_and_the_window(tmp_path: Path, build
     data["name"] = "empc"
     data["codegen"].update(codegen)
     if codegen.get("measurement_delay_ticks"):  # the delay goes without the ramp and the lag
-        data["vehicle"].pop("accel_lag_s", None)
+        for key in ("accel_lag_s", "lead_s"):
+            data["vehicle"].pop(key, None)
         data["disturbance"].pop("model", None)
     spec = parse_spec(data, source=build)
     out = write_directory(render_files(build_tree(solved(spec), spec), spec), tmp_path / "c")

@@ -119,6 +119,7 @@ OFFSET_FREE = [
     (("vehicle", "accel_lag_s"), [0.1, -0.01], ["[vehicle] accel_lag_s", "[0, 0.5]", "axis y"]),
     (("vehicle", "accel_lag_s"), [0.6, 0.1], ["[vehicle] accel_lag_s", "axis x", "0.6"]),
     (("disturbance", "model"), "linear", ["[disturbance] model", "ramp", "'linear'"]),
+    (("vehicle", "lead_s"), [0.1, 0.1], ["[vehicle] lead_s", "accel_lag_s"]),
 ]
 
 
@@ -273,8 +274,10 @@ def test_thrust_envelope_against_a_dense_sample_of_the_box() -> None:
      ["[disturbance] model = \"ramp\"", "fixed"]),
     ({"vehicle": {"accel_lag_s": [0.05, 0.0]}, "codegen": {"real": "fixed"}},
      ["[vehicle] accel_lag_s", "fixed"]),
+    ({"vehicle": {"accel_lag_s": [0.05, 0.05], "lead_s": [0.1, 0.7]}},
+     ["[vehicle] lead_s", "axis y", "0.7"]),
 ], ids=["lag-without-disturbance", "lag-with-delay", "ramp-with-delay", "ramp-fixed",
-        "lag-fixed"])
+        "lag-fixed", "lead-too-long"])
 def test_the_lag_and_the_ramp_refuse_what_they_do_not_go_with(
         tmp_path: Path, changes: dict[str, Any], words: list[str]) -> None:
     """One line naming the field and what it conflicts with."""
