@@ -272,3 +272,28 @@ def test_the_lead_is_the_lag_times_the_reference_windows_jerk(tmp_path: Path) ->
         expected = tau * np.polyval(jerk, 0.0)
         assert abs(estimator.lead(spec, lag, theta)[axis] - expected) <= 2.0**-22 * (
             1e-3 + abs(expected))
+
+
+def test_a_lag_without_a_reference_jerk_builds_warning_free(tmp_path: Path) -> None:
+    """reference_degree 2: the window has no jerk, so no lead and no unused lead table
+    (a static const left unused is an error under -Wall -Werror in C)."""
+    import subprocess
+
+    from conftest import dump_toml, helix_dict, solved
+    from empc_gen.emit import render_files
+    from empc_gen.outdir import write_directory
+    from empc_gen.spec import parse_spec
+    from empc_gen.tree import build_tree
+
+    data = helix_dict()
+    data["mpc"].update(reference_degree=2)
+    data["mpc"].pop("reference_fit")
+    (tmp_path / "s.toml").write_text(dump_toml(data))
+    spec = parse_spec(data, source="rd2")
+    lag = estimator.lag_model(spec)
+    assert lag is not None and not np.any(estimator.lead(spec, lag, np.ones(20)))
+    out = write_directory(render_files(build_tree(solved(spec), spec), spec), tmp_path / "c")
+    proc = subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror", "-pedantic",
+                           "-c", str(out / "helix.c"), "-o", str(tmp_path / "x.o")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
