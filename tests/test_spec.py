@@ -123,12 +123,8 @@ OFFSET_FREE = [
 ]
 
 
-@pytest.mark.parametrize(("path", "value", "words"), OFFSET_FREE,
-                         ids=[".".join(b[0]) + ("=(deleted)" if b[1] is DELETE else f"={b[1]}")
-                              for b in OFFSET_FREE])
-def test_bad_tracking_option_is_refused_with_the_field_named(
-        tmp_path: Path, path: tuple[str, ...], value: Any, words: list[str]) -> None:
-    data = mutate(path, value, tomllib.loads(OFFSET_FREE_TOML.read_text()))
+def assert_refused(tmp_path: Path, data: dict[str, Any], words: list[str]) -> None:
+    """The spec document is refused in one line that starts with its file and has words."""
     file = tmp_path / "bad.toml"
     file.write_text(dump_toml(data))
     with pytest.raises(SpecError) as info:
@@ -137,6 +133,15 @@ def test_bad_tracking_option_is_refused_with_the_field_named(
     assert "\n" not in message and message.startswith(str(file))
     for word in words:
         assert word in message
+
+
+@pytest.mark.parametrize(("path", "value", "words"), OFFSET_FREE,
+                         ids=[".".join(b[0]) + ("=(deleted)" if b[1] is DELETE else f"={b[1]}")
+                              for b in OFFSET_FREE])
+def test_bad_tracking_option_is_refused_with_the_field_named(
+        tmp_path: Path, path: tuple[str, ...], value: Any, words: list[str]) -> None:
+    data = mutate(path, value, tomllib.loads(OFFSET_FREE_TOML.read_text()))
+    assert_refused(tmp_path, data, words)
 
 
 def test_hull_constraints_need_no_check_points() -> None:
@@ -289,11 +294,4 @@ def test_the_lag_and_the_ramp_refuse_what_they_do_not_go_with(
             del data[table]
         else:
             data[table].update(fields)
-    file = tmp_path / "bad.toml"
-    file.write_text(dump_toml(data))
-    with pytest.raises(SpecError) as info:
-        load_spec(file)
-    message = str(info.value)
-    assert "\n" not in message and message.startswith(str(file))
-    for word in words:
-        assert word in message
+    assert_refused(tmp_path, data, words)
