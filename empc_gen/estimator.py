@@ -301,27 +301,26 @@ def update(state: StepState, velocity: FloatArray, g: ObserverGains,
         held = state.lagged - u
         predicted = predicted + np.array(lag.velocity_gain) * held
         lagged = u + np.array(lag.decay) * held
+    moved, rate = state.disturbance, state.rate.copy()
     if g.rate_gain is not None:
         predicted = predicted + g.half_step_sq * state.rate
+        moved = moved + g.dt * state.rate
     innovation = velocity - predicted
     bound = np.array(g.bound)
-    moved = state.disturbance if g.rate_gain is None else state.disturbance + g.dt * state.rate
     d = np.clip(moved + g.disturbance_gain * innovation, -bound, bound)
-    rate = state.rate.copy()
     if g.rate_gain is not None:
         rate_bound = np.array(g.rate_bound)
         rate = np.clip(state.rate + g.rate_gain * innovation, -rate_bound, rate_bound)
     return Estimate(predicted + g.velocity_gain * innovation, d, rate, lagged)
 
 
-def theta_disturbance(estimate: Estimate, g: ObserverGains,
+def theta_disturbance(disturbance: FloatArray, rate: FloatArray, g: ObserverGains,
                       lag: LagModel | None) -> FloatArray:
     """Return the d theta carries: d^, or with the ramp and a lag ``clamp(d^ + lead_s r^)``."""
     if g.rate_gain is None or lag is None:
-        return estimate.disturbance
+        return disturbance
     bound = np.array(g.bound)
-    ahead: FloatArray = np.clip(estimate.disturbance + np.array(lag.lead_s) * estimate.rate,
-                                -bound, bound)
+    ahead: FloatArray = np.clip(disturbance + np.array(lag.lead_s) * rate, -bound, bound)
     return ahead
 
 
@@ -363,7 +362,8 @@ class StepLogic:
         theta = step_theta(self.spec, position, velocity, reference,
                            self.state.since_measurement(),
                            None if estimate is None or self.gains is None
-                           else theta_disturbance(estimate, self.gains, self.lag))
+                           else theta_disturbance(estimate.disturbance, estimate.rate,
+                                                  self.gains, self.lag))
         self.theta = theta
         hover = np.zeros(self.spec.n_axes)
         status, u = (self.first_move(theta) if np.isfinite(yaw)

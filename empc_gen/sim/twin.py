@@ -20,7 +20,6 @@ from empc_gen.build import Command, State, to_fixed
 from empc_gen.capi import STATUS_DOMAIN, STATUS_OK, UNIT_ROUNDOFF
 from empc_gen.errors import SimulationError
 from empc_gen.estimator import (
-    Estimate,
     StepLogic,
     StepState,
     led,
@@ -95,14 +94,12 @@ class LawCheck:
         if after.disturbance is not None and gains is not None:
             if command.status != STATUS_OK:
                 # a failed step keeps the old estimate; the C formed theta with the updated one
-                state = update(_step_state(before), measured.velocity, gains, lag)
+                new = update(_step_state(before), measured.velocity, gains, lag)
+                d, rate = new.disturbance, new.rate
             else:
-                zero = np.zeros(len(after.disturbance))
-                state = Estimate(velocity=zero, disturbance=np.clip(after.disturbance,
-                                                                    -self.bound, self.bound),
-                                 rate=after.rate if after.rate is not None else zero,
-                                 lagged=zero)
-            estimate = theta_disturbance(state, gains, lag)
+                d = np.clip(after.disturbance, -self.bound, self.bound)
+                rate = after.rate if after.rate is not None else np.zeros(len(d))
+            estimate = theta_disturbance(d, rate, gains, lag)
         vector, seen_reference = measured.vector, reference
         if self.fixed is not None:  # the inputs it got: round(x 2^q)
             q = self.fixed.api_q.theta
