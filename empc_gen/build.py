@@ -182,7 +182,7 @@ class Controller:
         accel = self.from_c(command.accel, "accel")
         roll, pitch, thrust = (self.from_c([getattr(command, f)], f)[0]
                                for f in ("roll", "pitch", "thrust"))
-        quaternion = (np.array(list(command.quaternion), dtype=float) if self.n_axes == 3
+        quaternion = (self.from_c(command.quaternion, "quaternion") if self.n_axes == 3
                       else None)
         return Command(status=int(status), accel=accel, roll=float(roll), pitch=float(pitch),
                        thrust=float(thrust), quaternion=quaternion)

@@ -107,7 +107,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
         print(f"fixed point: first-move error bound {bound.wide.step_first_move_mps2:.3g}"
               f" m/s^2 with 64-bit sums (host, Cortex-M4), "
               f"{bound.narrow.step_first_move_mps2:.3g} with 32-bit ones (Cortex-M0+); "
-              f"attitude {bound.attitude_rad:.2g} rad")
+              f"attitude {bound.attitude_rad:.2g} rad"
+              + (f", quaternion {bound.quaternion:.2g}" if bound.quaternion is not None else ""))
     print(f"tree: {info.nodes} nodes, {info.planes} planes, {info.laws} laws, "
           f"depth {info.depth}; tables {info.table_bytes_total} bytes ({spec.codegen.real}, "
           f"outputs {spec.codegen.outputs}); worst case {info.worst_case_multiply_adds.step}"

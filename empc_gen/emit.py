@@ -382,7 +382,7 @@ def _fixed_context(plan: fixed.FixedPlan, box: float | None, NAME: str) -> dict[
         "hover_thrust": tab.hover_thrust, "gravity_w": tab.gravity_w,
         "inverse_gain": tab.inverse_gain, "mass_over_gain": tab.mass_over_gain,
         "half_pi": tab.half_pi, "two_pi_q28": tab.two_pi_q28,
-        "inv_two_pi_q33": tab.inv_two_pi_q33,
+        "inv_two_pi_q33": tab.inv_two_pi_q33, "unit_start": tab.unit_start,
     }
 
 

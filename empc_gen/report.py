@@ -181,6 +181,7 @@ class ApiFormats:
     pitch: int
     thrust: int
     disturbance: int | None = None
+    quaternion: int | None = None  # 3-D: the command's unit quaternion
 
     def q(self, quantity: str) -> int:
         """Return the format of one quantity by name (``"theta"``, ``"accel"``...)."""
@@ -226,6 +227,7 @@ class Formats:
     estimator_l1: int | None = None
     estimator_l2: int | None = None
     delay_half_step: int | None = None   # with a measurement delay
+    cordic_unit: int | None = None       # 3-D: the half angles' (cos, sin), the quaternion
 
 
 @dataclass(frozen=True)
@@ -347,6 +349,7 @@ class ErrorBound:
     thrust_relative: float
     derivation: str
     estimator: EstimatorBound | None = None
+    quaternion: float | None = None  # 3-D: per component, against the formula at the same u
 
 
 @dataclass(frozen=True)

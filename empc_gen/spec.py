@@ -433,9 +433,6 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
     vehicle = _vehicle(top.table("vehicle"), mpc)
     domain = _domain(top.table("domain"))
     codegen = _codegen(top.table("codegen"))
-    if mpc.n_axes == AXES_3D and codegen.real == RealType.FIXED:
-        raise SpecError(f"{source}: [codegen] real: \"fixed\" is not available with three axes "
-                        f"yet (its eq. 5 is the level-altitude CORDIC); use float32 or float64")
     disturbance = (_disturbance(top.table("disturbance"), mpc, codegen)
                    if "disturbance" in top.data else None)
     _lag_and_ramp(vehicle, disturbance, codegen, source)

@@ -12,29 +12,45 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO, VARIANT_SPECS, case, solved, variant
+from conftest import REPO, VARIANT_SPECS, case, helix_dict, solved, variant
 from empc_gen.build import Controller, load, to_fixed
 from empc_gen.emit import render_files
 from empc_gen.formulate import formulate
 from empc_gen.outdir import write_directory
+from empc_gen.spec import Spec, parse_spec
 from empc_gen.toolchain import STRICT_CFLAGS
 from empc_gen.tree import SearchTree, build_tree
 from empc_gen.verify import realistic_thetas, uniform_thetas
 
 NARROW = ["-DEMPC_WIDE=0"]
-CASES = [("paper", "full"), ("paper", "first_move"), ("n3_m4", "full")]
+CASES = [("paper", "full"), ("paper", "first_move"), ("n3_m4", "full"), ("helix", "full")]
+
+
+def fixed_spec(spec_name: str, outputs: str = "full") -> Spec:
+    """The paper's spec or a variant, or the 3-D example without its estimator (whose
+    ramp and lag fixed point refuses; without [disturbance] the step is stateless)."""
+    if spec_name != "helix":
+        return variant(codegen={"real": "fixed", "outputs": outputs},
+                       **VARIANT_SPECS.get(spec_name, {}))
+    data = helix_dict()
+    data["name"] = "empc"
+    for key in ("accel_lag_s", "lead_s"):
+        del data["vehicle"][key]
+    del data["disturbance"]
+    data["codegen"].update(real="fixed", outputs=outputs)
+    return parse_spec(data, "helix_fixed")
 
 
 def build(directory: Path, spec_name: str, outputs: str) -> tuple[SearchTree, Path]:
-    mpc = VARIANT_SPECS.get(spec_name, {})
-    spec = variant(codegen={"real": "fixed", "outputs": outputs}, **mpc)
+    spec = fixed_spec(spec_name, outputs)
     solution = solved(spec)
     tree = build_tree(solution, spec)
     directory.mkdir(parents=True, exist_ok=True)
     return tree, write_directory(render_files(tree, spec), directory / "ctl")
 
 
-@pytest.fixture(scope="module", params=[case(c, fast=c == ("paper", "first_move"),
+@pytest.fixture(scope="module", params=[case(c, fast=c in {("paper", "first_move"),
+                                                           ("helix", "full")},
                                               id=f"{c[0]}-{c[1]}") for c in CASES])
 def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory):
     spec_name, outputs = request.param
@@ -44,7 +60,7 @@ def built(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFacto
 
 def samples(tree: SearchTree, spec_name: str, count: int) -> np.ndarray:
     """Uniform box points and realistic ones, rounded to the fixed-point input format."""
-    spec = variant(**VARIANT_SPECS.get(spec_name, {}))
+    spec = fixed_spec(spec_name)
     mpqp = formulate(spec)
     rng = np.random.default_rng(7)
     thetas = np.vstack([uniform_thetas(mpqp, count, rng), realistic_thetas(spec, mpqp, count,
@@ -53,7 +69,7 @@ def samples(tree: SearchTree, spec_name: str, count: int) -> np.ndarray:
 
 
 def step_args(theta: np.ndarray, tree: SearchTree, gain: float) -> tuple:
-    n_ref = tree.n_theta - 4
+    n_ref = tree.n_theta - 2 * tree.n_axes
     position = theta[n_ref::2]
     velocity = (theta[n_ref + 1::2] - position) / gain
     return position, velocity, theta[:n_ref]
@@ -69,7 +85,7 @@ def test_fixed_point_within_its_derived_bound(built, variant_flags: list[str]) -
     kind = "narrow" if variant_flags else "wide"
     bound = getattr(fixed_report.error_bound, kind)
     q = fixed_report.api_q.theta
-    spec = variant(**VARIANT_SPECS.get(spec_name, {}))
+    spec = fixed_spec(spec_name)
     gain = spec.mpc.horizon_s / spec.mpc.degree
     worst_z, worst_move = 0.0, 0.0
     for theta in samples(tree, spec_name, 1500):
@@ -181,15 +197,20 @@ def test_walk_terms_cover_the_exact_worst_case(tmp_path: Path, kind: str) -> Non
 
 
 def test_cordic_attitude_against_libm(built) -> None:
+    """Roll, pitch and thrust against numpy's trigonometry at the C's own acceleration (2-D:
+    u_z = 0), and in 3-D the quaternion against scipy's of those angles and the yaw (the
+    same rotation: q or -q), each within the derived bound."""
+    from scipy.spatial.transform import Rotation
+
     spec_name, tree, out = built
     controller = load(out)
     assert controller.report.fixed is not None
     bound = controller.report.fixed.error_bound
-    spec = variant(**VARIANT_SPECS.get(spec_name, {}))
+    spec = fixed_spec(spec_name)
     g, mass = spec.vehicle.gravity, spec.vehicle.mass_kg
     gain = spec.mpc.horizon_s / spec.mpc.degree
     rng = np.random.default_rng(3)
-    worst_angle, worst_thrust = 0.0, 0.0
+    worst_angle, worst_thrust, worst_q = 0.0, 0.0, 0.0
     yaws = np.concatenate([rng.uniform(-np.pi, np.pi, 300), rng.uniform(-40, 40, 150),
                            rng.uniform(-32000, 32000, 50), [np.pi, -np.pi, 0.0, np.pi / 2]])
     thetas = samples(tree, spec_name, len(yaws))[len(yaws):]  # realistic: unsaturated too
@@ -197,16 +218,26 @@ def test_cordic_attitude_against_libm(built) -> None:
         command = controller.step(*step_args(theta, tree, gain)[:2], yaw,
                                   step_args(theta, tree, gain)[2])
         assert command.status == 0
-        ax, ay = command.accel                      # the C's own acceleration
+        ax, ay, az = [*command.accel, 0.0][:3]       # the C's own acceleration
         psi = to_fixed([yaw], 16)[0] * 2.0**-16      # the yaw the C receives
-        s, c = np.sin(psi), np.cos(psi)
-        norm = np.sqrt(ax * ax + ay * ay + g * g)
+        s, c, up = np.sin(psi), np.cos(psi), g - az
+        norm = np.sqrt(ax * ax + ay * ay + up * up)
         roll = np.arcsin((-ax * s + ay * c) / norm)
-        pitch = np.arctan(-(ax * c + ay * s) / g)
+        pitch = np.arctan(-(ax * c + ay * s) / up)
         worst_angle = max(worst_angle, abs(command.roll - roll), abs(command.pitch - pitch))
         worst_thrust = max(worst_thrust, abs(command.thrust - mass * norm) / (mass * norm))
+        if tree.n_axes == 3:
+            assert command.quaternion is not None and bound.quaternion is not None
+            x, y, z, w = Rotation.from_euler("ZYX", [psi, pitch, roll]).as_quat()
+            expected = np.array([w, x, y, z])
+            worst_q = max(worst_q, min(np.abs(command.quaternion - expected).max(),
+                                       np.abs(command.quaternion + expected).max()))
     assert worst_angle <= bound.attitude_rad
     assert worst_thrust <= bound.thrust_relative
+    if tree.n_axes == 3:
+        assert 0.0 < worst_q <= bound.quaternion
+    else:
+        assert bound.quaternion is None
 
 
 def test_narrow_product_equals_exact_rounding(built, tmp_path: Path) -> None:
@@ -264,8 +295,10 @@ def test_hostile_integers_under_sanitizers(built) -> None:
             assert status in (0, -2, -3)
             assert status != -2 or np.all(z == 0)
             yaw = float(rng.choice([-1e9, 1e9, 0.0, 1.0, 3.14159, -32767.9]))
-            velocity = rng.choice([0.0, 1.0, -big, big, 3.0 * box], 2)
-            command = controller.step(theta[-4::2], velocity, yaw, theta[:-4])
+            n_axes = tree.n_axes
+            velocity = rng.choice([0.0, 1.0, -big, big, 3.0 * box], n_axes)
+            command = controller.step(theta[-2 * n_axes::2], velocity, yaw,
+                                      theta[:-2 * n_axes])
             assert command.status in (0, -2)
             seen.add(command.status)
             if command.status:
@@ -289,22 +322,36 @@ def test_fixed_build_is_reproducible(tmp_path: Path) -> None:
     assert outputs[0] == outputs[1]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("flags", [[], NARROW], ids=["wide", "narrow"])
-def test_delay_prediction_within_its_derived_bound(tmp_path: Path, flags: list[str]) -> None:
-    """measurement_delay_ticks = 10 (the most) in fixed point, with [disturbance], under
-    UBSan: over step sequences the C's first move is the float64 law's at the exactly
-    predicted theta (`estimator.step_theta` from the C's own command history, inputs and
-    estimate) within step_first_move_mps2, whose delay terms are part of it; inputs past
-    the prediction's range are refused as ERR_DOMAIN, not wrapped."""
+def delay_spec(name: str) -> Spec:
+    """The offset-free example, or the 3-D one with the constant estimator (fixed point
+    refuses the ramp and the lag), in first-move fixed point with 10 ticks of delay."""
     import tomllib
 
-    from empc_gen.estimator import since_measurement, step_theta
-    from empc_gen.spec import parse_spec
-
-    data = tomllib.loads((REPO / "examples" / "paper_offset_free.toml").read_text())
+    if name == "helix":
+        data = helix_dict()
+        for key in ("accel_lag_s", "lead_s"):
+            del data["vehicle"][key]
+        del data["disturbance"]["model"]
+    else:
+        data = tomllib.loads((REPO / "examples" / "paper_offset_free.toml").read_text())
     data["codegen"].update(real="fixed", outputs="first_move", measurement_delay_ticks=10)
-    spec = parse_spec(data, "delay")
+    return parse_spec(data, "delay")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["offset_free", "helix"])
+@pytest.mark.parametrize("flags", [[], NARROW], ids=["wide", "narrow"])
+def test_delay_prediction_within_its_derived_bound(tmp_path: Path, flags: list[str],
+                                                   name: str) -> None:
+    """measurement_delay_ticks = 10 (the most) in fixed point, with [disturbance], under
+    UBSan, in 2-D and 3-D: over step sequences the C's first move is the float64 law's at
+    the exactly predicted theta (`estimator.step_theta` from the C's own command history,
+    inputs and estimate) within step_first_move_mps2, whose delay terms are part of it;
+    inputs past the prediction's range are refused as ERR_DOMAIN, not wrapped."""
+    from empc_gen.estimator import since_measurement, step_theta
+
+    spec = delay_spec(name)
+    assert spec.disturbance is not None
     tree = build_tree(solved(spec), spec)
     out = write_directory(render_files(tree, spec), tmp_path / "ctl")
     ctl = load(out, extra_cflags=[*flags, "-fsanitize=undefined", "-fno-sanitize-recover=all"])
@@ -312,17 +359,19 @@ def test_delay_prediction_within_its_derived_bound(tmp_path: Path, flags: list[s
     bound = ctl.report.fixed.error_bound
     terms = getattr(bound, "narrow" if flags else "wide")
     assert terms.terms.delay_position_m and terms.terms.delay_velocity_mps
-    q = ctl.api_q.theta
+    q, n_axes, n_points = ctl.api_q.theta, spec.n_axes, spec.mpc.reference_degree + 1
+    d_bound = np.array(spec.disturbance.bound_mps2)
     rng = np.random.default_rng(5)
     worst, statuses = 0.0, set()
     for sequence in range(12):
         ctl.init()
-        p, v = rng.uniform(-300, 300, 2), rng.uniform(-8, 8, 2)
+        p, v = rng.uniform(-300, 300, n_axes), rng.uniform(-8, 8, n_axes)
         for k in range(60):
-            v = v + rng.normal(0, 0.3, 2)
+            v = v + rng.normal(0, 0.3, n_axes)
             p = p + 0.02 * v
-            reference = np.repeat(p, 4) + np.tile(np.arange(4), 2) * 2.0 + rng.normal(0, 1, 8)
-            velocity = v if sequence != 11 or k != 30 else np.array([1e4, 0.0])
+            reference = (np.repeat(p, n_points) + np.tile(np.arange(n_points), n_axes) * 2.0
+                         + rng.normal(0, 1, n_axes * n_points))
+            velocity = v if sequence != 11 or k != 30 else np.r_[1e4, np.zeros(n_axes - 1)]
             before = ctl.state()
             command = ctl.step(p, velocity, float(rng.uniform(-3, 3)), reference)
             statuses.add(command.status)
@@ -332,7 +381,7 @@ def test_delay_prediction_within_its_derived_bound(tmp_path: Path, flags: list[s
             seen = [to_fixed(x, q) * 2.0**-q for x in (p, velocity, reference)]
             theta = step_theta(spec, seen[0], seen[1], seen[2],
                                since_measurement(before.earlier, before.command),
-                               np.clip(after.disturbance, -2.5, 2.5))
+                               np.clip(after.disturbance, -d_bound, d_bound))
             status, law = tree.first_move(theta)
             assert status == 0
             worst = max(worst, float(np.abs(command.accel - law).max()))

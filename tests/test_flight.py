@@ -364,3 +364,30 @@ def test_the_paper_scenario_flown_by_a_3d_law_holds_the_altitude(tmp_path: Path)
     assert np.allclose(log.array("ref_z"), -10.0, rtol=0, atol=1e-12)
     assert np.abs(log.array("z") + 10.0).max() <= 0.02
     assert np.all(log.array("status") == 0)
+
+
+@pytest.mark.slow
+def test_3d_fixed_point_flight_matches_the_float32_one(tmp_path: Path) -> None:
+    """The helix for 8 s with the constant estimator (fixed point refuses the ramp and the
+    lag) in float32 and in fixed point: the integer law within its derived bound of the
+    float64 one every tick, and the two flights the same to a tenth of a millimetre."""
+    from conftest import helix_dict
+
+    data = helix_dict()
+    for key in ("accel_lag_s", "lead_s"):
+        data["vehicle"].pop(key)
+    data["disturbance"].pop("model")
+    logs = {}
+    for real in ("float32", "fixed"):
+        data["codegen"]["real"] = real
+        spec, scenario = parse_spec(data, real), parse_scenario(data, real)
+        tree = build_tree(solved(spec), spec)
+        controller = load(write_directory(render_files(tree, spec), tmp_path / real))
+        logs[real] = log = fly(spec, scenario, controller, tree, duration_s=8.0)
+        assert np.all(log.array("status") == 0)
+    assert controller.report.fixed is not None
+    bound = controller.report.fixed.error_bound.wide.step_first_move_mps2
+    assert np.all(logs["fixed"].array("c_python_accel_diff") <= bound)
+    for axis in "xyz":
+        gap = np.abs(logs["fixed"].array(axis) - logs["float32"].array(axis)).max()
+        assert gap < 1e-4, (axis, gap)

@@ -214,7 +214,8 @@ def test_static_analysers_find_nothing(tmp_path: Path, codegen: dict[str, str]) 
 STATEFUL = {"paper": ("paper", {}), "offset_free-delay1": ("paper_offset_free",
                                                          {"measurement_delay_ticks": 1}),
             "helix": ("helix", {}), "helix-float64-delay2": ("helix", {
-                "real": "float64", "measurement_delay_ticks": 2})}
+                "real": "float64", "measurement_delay_ticks": 2}),
+            "helix-fixed-delay1": ("helix", {"real": "fixed", "measurement_delay_ticks": 1})}
 
 
 @pytest.mark.slow
@@ -222,7 +223,8 @@ STATEFUL = {"paper": ("paper", {}), "offset_free-delay1": ("paper_offset_free",
 @pytest.mark.parametrize("build", list(STATEFUL))
 def test_libfuzzer_drives_the_stateful_step_and_the_window(tmp_path: Path, build: str) -> None:
     """Flights of up to 64 steps on one state (NaN, infinite and far inputs, init mid-flight)
-    and hostile segments for the reference window, 2-D and 3-D (tests/c/fuzz_stateful.c)."""
+    and hostile segments for the reference window, 2-D and 3-D (tests/c/fuzz_stateful.c);
+    fixed point with both accumulator widths."""
     import tomllib
 
     example, codegen = STATEFUL[build]
@@ -235,5 +237,12 @@ def test_libfuzzer_drives_the_stateful_step_and_the_window(tmp_path: Path, build
         data["disturbance"].pop("model", None)
     spec = parse_spec(data, source=build)
     out = write_directory(render_files(build_tree(solved(spec), spec), spec), tmp_path / "c")
-    run_fuzzer(tmp_path, out, "fuzz_stateful.c", ["-DCTL_UPPER=EMPC"], runs=40000,
-               max_len=4096, seed=2)
+    if codegen.get("real") != "fixed":
+        run_fuzzer(tmp_path, out, "fuzz_stateful.c", ["-DCTL_UPPER=EMPC"], runs=40000,
+                   max_len=4096, seed=2)
+        return
+    accel = max(abs(v) for v in (*spec.mpc.accel_min, *spec.mpc.accel_max))
+    for width in ([], ["-DEMPC_WIDE=0"]):
+        run_fuzzer(tmp_path, out, "fuzz_stateful.c", ["-DCTL_UPPER=EMPC", "-DCTL_FIXED",
+                                                      f"-DCTL_ACCEL_MAX={accel!r}", *width],
+                   runs=40000, max_len=4096, seed=2)

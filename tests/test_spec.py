@@ -223,7 +223,9 @@ def _helix_with(section: str, **fields: Any) -> dict[str, Any]:
     ("vehicle", {"thrust_min_n": 3.0}, r"\[vehicle\] thrust_min_n: .* down to 2.905"),
     ("vehicle", {"thrust_min_n": 5.0}, r"\[vehicle\] thrust_min_n: the hover thrust m g"),
     ("vehicle", {"max_tilt_rad": 2.0}, r"\[vehicle\] max_tilt_rad: must be <= 1.5"),
-    ("codegen", {"real": "fixed"}, r"\[codegen\] real: \"fixed\" is not available with three"),
+    # fixed point takes three axes, but not the example's lag and ramp
+    ("codegen", {"real": "fixed"}, r"\[vehicle\] accel_lag_s is not available with \[codegen\] "
+                                   r"real = \"fixed\""),
 ])
 def test_bad_3d_spec_is_refused_with_the_field_named(section: str, fields: dict[str, Any],
                                                      message: str) -> None:

@@ -27,7 +27,7 @@ from empc_gen.fixed.tables import (
 from empc_gen.fixed.wrong_leaf import wrong_leaf_error
 from empc_gen.layout import Layout
 from empc_gen.report import BoundTerms, VariantBound
-from empc_gen.spec import N_AXES, Spec
+from empc_gen.spec import Spec
 from empc_gen.tree.model import SearchTree
 
 VARIANTS = ("narrow", "wide")  # the narrow plane tests err the most
@@ -202,8 +202,8 @@ def _state_gains(tree: SearchTree, spec: Spec, anchor: np.ndarray,
     lam0 is each axis's anchor (its own anchor, a position), lam1 the known point
     relative to it; the disturbance entries (their own anchors too) are neither.
     """
-    n_ref_all = N_AXES * (spec.mpc.reference_degree + 1)
-    n_positions = N_AXES * (spec.mpc.reference_degree + 1 + 2)
+    n_ref_all = spec.n_axes * (spec.mpc.reference_degree + 1)
+    n_positions = spec.n_axes * (spec.mpc.reference_degree + 1 + 2)
     lam0, lam1 = np.zeros(n_out), np.zeros(n_out)
     for block in tree.blocks:
         table = tree.tables[block.table]

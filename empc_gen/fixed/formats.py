@@ -17,7 +17,7 @@ import numpy as np
 
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError
-from empc_gen.spec import N_AXES, Spec
+from empc_gen.spec import Spec
 from empc_gen.tree.model import SearchTree
 
 INT32_MAX = 2**31 - 1
@@ -25,6 +25,7 @@ API_Q = 16            # yaw, roll, pitch (rad), acceleration (m/s^2) and thrust 
 COEF_Q_MAX = 31       # |c| < 1 fits Q31 in an int32
 VALUE_Q_MAX = 24      # inputs keep at least 7 integer bits
 ANGLE_Q = 29          # CORDIC angles: |phi| <= pi/2 + sum atan 2^-i < 3.4 < 2^2
+UNIT_Q = 30           # unit quantities (the 3-D quaternion and its half angles' cos, sin)
 
 
 
@@ -71,21 +72,21 @@ def quantise(values: Any, q: int) -> tuple[np.ndarray, FloatArray]:
 def theta_axes(spec: Spec, n_theta: int) -> tuple[np.ndarray, np.ndarray]:
     """Return (axis of each parameter, the parameter each is taken relative to).
 
-    theta = [reference x (m+1), reference y (m+1), lam_x0, lam_x1, lam_y0, lam_y1(, dx,
-    dy)]: every position of an axis is taken relative to that axis's position lam_0 (the
-    anchor, which keeps its own value); the disturbance estimate, an acceleration, is its
-    own anchor (it does not move with the vehicle).
+    theta = [reference x, y(, z) (m+1 each), lam_x0, lam_x1, lam_y0, lam_y1(, lam_z0,
+    lam_z1)(, dx, dy(, dz))]: every position of an axis is taken relative to that axis's
+    position lam_0 (the anchor, which keeps its own value); the disturbance estimate, an
+    acceleration, is its own anchor (it does not move with the vehicle).
     """
-    n_ref = spec.mpc.reference_degree + 1
-    n_positions = N_AXES * (n_ref + 2)
+    n_ref, n_axes = spec.mpc.reference_degree + 1, spec.n_axes
+    n_positions = n_axes * (n_ref + 2)
     axis = np.empty(n_theta, dtype=np.int64)
     anchor = np.empty(n_theta, dtype=np.int64)
     for i in range(n_theta):
         if i >= n_positions:                      # d: relative to nothing
             axis[i], anchor[i] = i - n_positions, i
             continue
-        axis[i] = i // n_ref if i < N_AXES * n_ref else (i - N_AXES * n_ref) // 2
-        anchor[i] = N_AXES * n_ref + 2 * axis[i]
+        axis[i] = i // n_ref if i < n_axes * n_ref else (i - n_axes * n_ref) // 2
+        anchor[i] = n_axes * n_ref + 2 * axis[i]
     return axis, anchor
 
 

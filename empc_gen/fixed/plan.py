@@ -52,9 +52,10 @@ Error bound per output, for each variant (``report.json`` ``error_bound.wide`` a
   law on that parameter.
 
 Attitude (eq. 5) uses CORDIC: a rotation by -yaw gives the along- and cross-heading
-accelerations (b, u), two vectorings give pitch = atan2(-b, g), roll = atan2(u,
-sqrt(b^2 + g^2)) and |(a, g)|; its error is derived in
-`empc_gen.fixed.attitude.attitude_bound`.
+accelerations (b, u), two vectorings give pitch = atan2(-b, h), roll = atan2(u,
+sqrt(b^2 + h^2)) and the thrust's |(b, u, h)|, with h = g (2-D) or g - u_z (3-D, which
+also gives the quaternion from the three half angles, one CORDIC rotation each); its error
+is derived in `empc_gen.fixed.attitude.attitude_bound`.
 
 `plan` runs the derivation as named steps: `relative_coordinates` (the block maps for
 ``theta_rel``), `sum_ranges` (the interval analysis of the exact tables), `choose_formats`,
@@ -72,9 +73,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from empc_gen.errors import BuildError
-from empc_gen.fixed.attitude import attitude_bound, cordic_constants
+from empc_gen.fixed.attitude import attitude_bound, cordic_constants, envelope
 from empc_gen.fixed.bound import rounding, variant_bounds, walk_errors
-from empc_gen.fixed.formats import API_Q, INT32_MAX, quantise
+from empc_gen.fixed.formats import API_Q, INT32_MAX, UNIT_Q, quantise
 from empc_gen.fixed.observer import (
     EstimatorTables,
     StepTables,
@@ -82,7 +83,6 @@ from empc_gen.fixed.observer import (
     step_constants,
 )
 from empc_gen.fixed.tables import (
-    accel_max,
     check_shifts,
     choose_formats,
     quantise_tables,
@@ -150,6 +150,7 @@ class FixedTables:
     half_pi: int
     two_pi_q28: int
     inv_two_pi_q33: int
+    unit_start: int | None
     estimator: EstimatorTables | None
     step: StepTables | None
 
@@ -221,11 +222,11 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
     round_off = rounding(coords, ranges, lay, fmt, quantised)
     walk = walk_errors(tree, round_off)
     bounds = variant_bounds(tree, spec, coords, ranges, lay, fmt, quantised, round_off, walk)
-    accel = accel_max(tree)
+    env = envelope(tree, spec)
     observer = estimator_constants(spec, coords.q_theta)
     stepping = step_constants(spec)
-    cordic = cordic_constants(spec, accel)
-    attitude = attitude_bound(cordic, spec, accel)
+    cordic = cordic_constants(spec, env)
+    attitude = attitude_bound(cordic, spec, env)
     worst_accel = max(v.step_first_move_mps2 for v in bounds.values())
     q_theta, box, gain = coords.q_theta, coords.box, spec.mpc.horizon_s / spec.mpc.degree
     q = Formats(theta=q_theta, z=fmt.z, rho=fmt.rho, plane_sum=fmt.s, domain_sum=fmt.ds,
@@ -253,7 +254,8 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
         api_q=ApiFormats(theta=q_theta, position=q_theta, velocity=q_theta,
                          reference=q_theta, z=fmt.z, yaw=API_Q, accel=API_Q, roll=API_Q,
                          pitch=API_Q, thrust=API_Q,
-                         disturbance=q_theta if observer else None),
+                         disturbance=q_theta if observer else None,
+                         quaternion=UNIT_Q if "quaternion" in attitude else None),
         q_formats=q, shifts=shifts, accumulators=ACCUMULATORS,
         interval_analysis=IntervalAnalysis(
             theta_abs_max=box, theta_rel_abs_max=float(coords.rel_range.max()),
@@ -269,8 +271,9 @@ def plan(tree: SearchTree, spec: Spec) -> FixedPlan:
         error_bound=ErrorBound(
             wide=bounds["wide"], narrow=bounds["narrow"],
             attitude_rad=attitude["angle"],
-            attitude_vs_float64_rad=attitude["angle"] + worst_accel * math.sqrt(2)
-            / spec.vehicle.gravity,
+            attitude_vs_float64_rad=attitude["angle"] + worst_accel
+            * math.sqrt(spec.n_axes) / env.up_min,
+            quaternion=attitude.get("quaternion"),
             thrust_relative=attitude["thrust_relative"],
             estimator=observer["bound"] if observer else None,
             derivation="empc_gen/fixed/plan.py (module docstring)"))

@@ -31,7 +31,7 @@ from empc_gen.fixed.formats import (
 )
 from empc_gen.layout import Layout
 from empc_gen.report import LawShifts, ProductShift, Shifts, SumShifts
-from empc_gen.spec import N_AXES, Spec
+from empc_gen.spec import Spec
 from empc_gen.tree.model import SearchTree
 
 RHO_SLACK = 1e-3  # a priori bound on the computed rho's error (checked by `rounding`)
@@ -280,9 +280,9 @@ def quantise_tables(coords: Coordinates, lay: Layout, tree: SearchTree, spec: Sp
         a=a_q, da=da, b=b_q, db=db, K=K_q, dK=dK, k=k_q, dk=dk,
         D=quantise(tree.D @ coords.T, fmt.D)[0], d=quantise(tree.d, fmt.d)[0], g=g_q, dg=dg,
         accel_lo=tuple(int(quantise(tree.accel_lo[j], fmt.out[move_rows[j]])[0])
-                       for j in range(N_AXES)),
+                       for j in range(len(tree.accel_lo))),
         accel_hi=tuple(int(quantise(tree.accel_hi[j], fmt.out[move_rows[j]])[0])
-                       for j in range(N_AXES)))
+                       for j in range(len(tree.accel_lo))))
 
 
 def quantised_ranges(coords: Coordinates, ranges: Ranges, lay: Layout, fmt: SiteFormats,
@@ -337,4 +337,4 @@ def block_move_rows(tree: SearchTree) -> list[int]:
     """Block-output row that holds the first move, once per axis (the law's last row)."""
     if tree.move_rows() != 1:
         raise BuildError("real = fixed needs one first-move row per block (separable axes)")
-    return [len(tree.blocks[0].out_index) - 1] * N_AXES
+    return [len(tree.blocks[0].out_index) - 1] * len(tree.accel_lo)

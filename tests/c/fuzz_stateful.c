@@ -1,5 +1,6 @@
-/* libFuzzer target for the stateful API of a floating-point build (built with -DCTL_HEADER,
- * -DCTL_PREFIX, -DCTL_UPPER, -DCTL_TABLES). The first input byte picks the mode.
+/* libFuzzer target for the stateful API (built with -DCTL_HEADER, -DCTL_PREFIX, -DCTL_UPPER,
+ * -DCTL_TABLES; a fixed-point build with -DCTL_FIXED and -DCTL_ACCEL_MAX, the largest
+ * |acceleration bound| in m/s^2). The first input byte picks the mode.
  *
  * Even: a flight. One state from init, then up to 64 ticks; each tick reads position,
  * velocity (N_AXES each), yaw and a reference offset as doubles, and a mark byte: special
@@ -8,9 +9,12 @@
  * command finite and within the acceleration bounds, the thrust positive, in 3-D within the
  * spec's thrust range with a unit quaternion, and on failure the hover command.
  *
- * Odd: the reference window. Up to 4 segments with any degree byte, any duration and any
- * points, then any t: the status must be a documented code, the reference finite, and all
- * zero on failure. */
+ * Odd: the reference window (floating-point builds; fixed point has none: a flight). Up to
+ * 4 segments with any degree byte, any duration and any points, then any t: the status must
+ * be a documented code, the reference finite, and all zero on failure.
+ *
+ * Fixed point: the doubles are converted as a host would (to_fixed, saturating), and the
+ * command's checks read it back in SI units. */
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -30,6 +34,21 @@
 #define N_AXES MACRO(_N_AXES)
 #define N_REF MACRO(_N_REF)
 #define PER_TICK (2 * N_AXES + 2)
+
+#ifdef CTL_FIXED
+#define IN_THETA(x) FN(to_fixed)((x), MACRO(_Q_THETA))
+#define IN_API(x) FN(to_fixed)((x), MACRO(_Q_API))
+#define OUT_API(v) FN(to_real)((v), MACRO(_Q_API))
+#define OUT_UNIT(v) FN(to_real)((v), MACRO(_Q_QUATERNION))
+#define ACCEL_OK(v, i) (fabs(OUT_API(v)) <= CTL_ACCEL_MAX)
+#else
+#define IN_THETA(x) ((REAL)(x))
+#define IN_API(x) ((REAL)(x))
+#define OUT_API(v) ((double)(v))
+#define OUT_UNIT(v) ((double)(v))
+#define ACCEL_OK(v, i) (isfinite((double)(v)) && (v) >= CTL_TABLES.accel_lo[i] \
+                        && (v) <= CTL_TABLES.accel_hi[i])
+#endif
 
 /* A double from the input (0 past its end), folded into a plausible range when huge. */
 static double take(const uint8_t *data, size_t size, size_t *at)
@@ -52,14 +71,13 @@ static void check_command(const COMMAND *cmd, int status)
         abort();
     }
     for (i = 0; i < N_AXES; ++i) {
-        if (!isfinite((double)cmd->accel[i]) || cmd->accel[i] < CTL_TABLES.accel_lo[i]
-            || cmd->accel[i] > CTL_TABLES.accel_hi[i] || (status != 0 && cmd->accel[i] != 0)) {
+        if (!ACCEL_OK(cmd->accel[i], i) || (status != 0 && cmd->accel[i] != 0)) {
             abort();
         }
     }
-    if (!isfinite((double)cmd->roll) || !isfinite((double)cmd->pitch)
-        || !isfinite((double)cmd->thrust) || fabs((double)cmd->roll) > 1.6
-        || fabs((double)cmd->pitch) > 1.6 || !(cmd->thrust > 0)) {
+    if (!isfinite(OUT_API(cmd->roll)) || !isfinite(OUT_API(cmd->pitch))
+        || !isfinite(OUT_API(cmd->thrust)) || fabs(OUT_API(cmd->roll)) > 1.6
+        || fabs(OUT_API(cmd->pitch)) > 1.6 || !(cmd->thrust > 0)) {
         abort();
     }
     if (status != 0 && (cmd->roll != 0 || cmd->pitch != 0)) {
@@ -69,10 +87,10 @@ static void check_command(const COMMAND *cmd, int status)
     {
         double norm = 0.0;
         for (i = 0; i < 4; ++i) {
-            norm += (double)cmd->quaternion[i] * (double)cmd->quaternion[i];
+            norm += OUT_UNIT(cmd->quaternion[i]) * OUT_UNIT(cmd->quaternion[i]);
         }
-        if (!(fabs(norm - 1.0) < 1e-4) || cmd->thrust < 0.999 * MACRO(_THRUST_MIN_N)
-            || cmd->thrust > 1.001 * MACRO(_THRUST_MAX_N)) {
+        if (!(fabs(norm - 1.0) < 1e-4) || OUT_API(cmd->thrust) < 0.999 * MACRO(_THRUST_MIN_N)
+            || OUT_API(cmd->thrust) > 1.001 * MACRO(_THRUST_MAX_N)) {
             abort();
         }
     }
@@ -104,16 +122,17 @@ static void flight(const uint8_t *data, size_t size)
             FN(init)(&state);
         }
         for (i = 0; i < N_AXES; ++i) {
-            pos[i] = (REAL)in[i];
-            vel[i] = (REAL)in[N_AXES + i];
+            pos[i] = IN_THETA(in[i]);
+            vel[i] = IN_THETA(in[N_AXES + i]);
         }
         for (i = 0; i < N_REF; ++i) {                /* the reference near the vehicle */
-            ref[i] = (REAL)(in[i / (N_REF / N_AXES)] + in[PER_TICK - 1] * (i % 3));
+            ref[i] = IN_THETA(in[i / (N_REF / N_AXES)] + in[PER_TICK - 1] * (i % 3));
         }
-        check_command(&cmd, FN(step)(&state, pos, vel, (REAL)in[2 * N_AXES], ref, &cmd));
+        check_command(&cmd, FN(step)(&state, pos, vel, IN_API(in[2 * N_AXES]), ref, &cmd));
     }
 }
 
+#ifndef CTL_FIXED
 static void window(const uint8_t *data, size_t size)
 {
     SEGMENT segments[4];
@@ -145,16 +164,19 @@ static void window(const uint8_t *data, size_t size)
         }
     }
 }
+#endif
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
     if (size == 0) {
         return 0;
     }
+#ifndef CTL_FIXED
     if (data[0] & 1u) {
         window(data, size);
-    } else {
-        flight(data, size);
+        return 0;
     }
+#endif
+    flight(data, size);
     return 0;
 }
