@@ -100,13 +100,27 @@ class Trajectory:
             return np.zeros(self.n_axes)
         return np.asarray(seg.degree * (seg.points[:, -1] - seg.points[:, -2]) / seg.duration_s)
 
+    def end_acceleration(self) -> FloatArray:
+        """Return the acceleration at the end of the last segment (before the hold)."""
+        seg = self.segments[-1]
+        if seg.degree < 2:
+            return np.zeros(self.n_axes)
+        k, pts = seg.degree, seg.points
+        return np.asarray(k * (k - 1) * (pts[:, -1] - 2 * pts[:, -2] + pts[:, -3])
+                          / seg.duration_s**2)
+
     def with_stop(self, decel_mps2: float) -> Trajectory:
-        """Return the trajectory followed by a smooth stop at constant deceleration.
+        """Return the trajectory followed by a smooth stop, continuous in acceleration.
 
         A reference that ends at speed and then holds is a velocity step no vehicle can
-        follow. The appended cubic ``[P, P + v d/3, P + v d/2, P + v d/2]`` with
-        ``d = |v| / decel`` has velocity ``v (1 - s)``: it continues the end velocity and
-        slows to rest at the given deceleration, ``|v| d / 2`` further on.
+        follow, and a stop that starts with a step in acceleration is one its attitude loop
+        cannot (the vehicle tilts at a finite rate). The stop is two cubics of duration
+        ``d / 2`` each, ``d = 2 |v| / decel``: the first ``[P0, P1, P2, P3]`` continues the
+        end's position P, velocity v and acceleration a (``P1 = P + v d / 6``, ``P2 = 2 P1
+        - P + a d^2 / 24``), the second ``[P3, E, E, E]`` comes to rest with zero
+        acceleration, and P3 and E make the junction C2 (equal velocity and acceleration:
+        ``P3 = (3 P2 - P1) / 2``, ``E = 2 P3 - P2``). With a = 0 its velocity falls
+        along v from |v| to 0 and its largest deceleration is ``decel`` at the junction.
         """
         if not (np.isfinite(decel_mps2) and decel_mps2 > 0):
             raise TrajectoryError(f"stop deceleration must be > 0 m/s^2, got {decel_mps2!r}")
@@ -114,10 +128,15 @@ class Trajectory:
         speed = float(np.linalg.norm(v))
         if speed == 0.0:
             return self
-        d = speed / decel_mps2
-        p = self.segments[-1].points[:, -1]
-        stop = np.stack([p, p + v * d / 3, p + v * d / 2, p + v * d / 2], axis=1)
-        return Trajectory((*self.segments, Segment(stop, d)))
+        half = speed / decel_mps2  # each cubic's duration, d / 2
+        p, a = self.segments[-1].points[:, -1], self.end_acceleration()
+        p1 = p + v * half / 3
+        p2 = 2 * p1 - p + a * half**2 / 6
+        p3 = (3 * p2 - p1) / 2
+        rest = 2 * p3 - p2
+        first = np.stack([p, p1, p2, p3], axis=1)
+        second = np.stack([p3, rest, rest, rest], axis=1)
+        return Trajectory((*self.segments, Segment(first, half), Segment(second, half)))
 
     def position(self, t: float) -> FloatArray:
         """Return the reference position w(t), shape (n_axes,), holding the end after t_f."""

@@ -89,21 +89,45 @@ def test_bad_trajectories_are_refused() -> None:
         horizon_points(two_segments(), -0.1, T, 3)
 
 
-def test_smooth_stop_continues_the_velocity_and_decelerates_evenly() -> None:
-    traj = two_segments().with_stop(1.5)
-    end = 30.0
-    v_end = LINE[:, 1] - LINE[:, 0]                      # 10 m / 5 s along x: 2 m/s
-    assert np.allclose(two_segments().end_velocity(), v_end / 5.0)
-    d = traj.segments[-1].duration_s
-    assert d == pytest.approx(2.0 / 1.5)
-    h = 1e-5
-    for s in (0.0, 0.25, 0.5, 0.9):
-        t = end + s * d
-        vel = (traj.position(t + h) - traj.position(t - h)) / (2 * h) if s > 0 else (
-            traj.position(t + h) - traj.position(t)) / h
-        assert np.allclose(vel, v_end / 5.0 * (1 - s), atol=1e-4)
-    assert np.allclose(traj.position(end + d), LINE[:, -1] + v_end / 5.0 * d / 2)
-    assert np.allclose(traj.position(end + 10 * d), traj.position(end + d))
+def _derivatives(traj: Trajectory, t: float, h: float = 1e-4) -> tuple[np.ndarray, ...]:
+    """Velocity and acceleration by central differences of the positions (an oracle apart
+    from the Bezier derivatives)."""
+    p0, p1, p2 = (traj.position(t + k * h) for k in (-1, 0, 1))
+    return (p2 - p0) / (2 * h), (p2 - 2 * p1 + p0) / h**2
+
+
+def test_smooth_stop_is_c2_and_decelerates_to_rest() -> None:
+    """The stop continues the end's velocity and acceleration (no step in either), is C2
+    at its junction, comes to rest with zero acceleration, never reverses along the end
+    velocity, and on a straight end (a = 0) peaks at the given deceleration."""
+    line = two_segments()                                 # ends on a straight line: a = 0
+    curve = Trajectory.from_points([(CUBIC, 2.0)])        # ends curving: a != 0
+    for base, decel in ((line, 1.5), (curve, 2.0)):
+        traj = base.with_stop(decel)
+        end, v_end = base.duration_s, base.end_velocity()
+        a_end = base.derivative(end - 1e-9, 2)
+        assert np.allclose(a_end, base.end_acceleration(), atol=1e-6)
+        stop = traj.duration_s - end
+        assert stop == pytest.approx(2 * np.linalg.norm(v_end) / decel)
+        for t, v, a in ((end, v_end, a_end), (end + stop / 2, None, None)):
+            left = (traj.position(t) - traj.position(t - 1e-5)) / 1e-5
+            right = (traj.position(t + 1e-5) - traj.position(t)) / 1e-5
+            assert np.allclose(left, right, atol=1e-3)           # C1
+            vel, acc = _derivatives(traj, t)
+            if v is not None and a is not None:
+                assert np.allclose(vel, v, atol=1e-6) and np.allclose(acc, a, atol=1e-3)
+            _, acc_before = _derivatives(traj, t - 1e-3)
+            _, acc_after = _derivatives(traj, t + 1e-3)
+            assert np.allclose(acc_before, acc_after, atol=0.02)  # C2: no step
+        ts = np.linspace(end + 1e-3, end + stop - 1e-3, 400)
+        along = np.array([_derivatives(traj, t)[0] @ v_end for t in ts])
+        assert along.min() >= -1e-6                                 # never backwards
+        vel, acc = _derivatives(traj, end + stop - 1e-3)
+        assert np.linalg.norm(vel) < 1e-3 and np.linalg.norm(acc) < 0.05
+        assert np.allclose(traj.position(end + 10 * stop), traj.position(end + stop))
+        if base is line:
+            peak = max(np.linalg.norm(_derivatives(traj, t)[1]) for t in (*ts, end + stop / 2))
+            assert peak == pytest.approx(decel, rel=1e-3)
     with pytest.raises(TrajectoryError, match="deceleration"):
         traj.with_stop(0.0)
 

@@ -50,7 +50,8 @@ class Scenario:
         Heading held by the inner loop.
 
     An optional ``stop_decel_mps2`` appends a smooth stop to the reference
-    (`Trajectory.with_stop`) instead of holding the end point at speed.
+    (`Trajectory.with_stop`: continuous in acceleration, 2 |v| / decel long) instead of
+    holding the end point at speed.
 
     Disturbances, all optional and off by default (the plant side, which
     `empc_gen.sim.plant.make_plant` builds, and the sensors, `empc_gen.sim.sensors`):
