@@ -121,12 +121,17 @@ def _cmd_build(args: argparse.Namespace) -> int:
         stack_text = (f", stack {stack.bytes} bytes per step"
                       + (" plus the library's" if stack.plus_library else "")
                       if stack else "")
-        print(f"{args.target}: {built.flash_bytes} bytes of flash, {built.ram_bytes} of "
+        print(f"{built.name}: {built.flash_bytes} bytes of flash, {built.ram_bytes} of "
               f"RAM{worst}{stack_text}; needs "
               f"{', '.join(built.undefined_symbols or ()) or 'nothing else'}")
     else:
-        print(f"{args.target}: sizes not measured: {built.missing}")
+        print(f"{built.name}: sizes not measured: {built.missing}")
     print(f"wrote {target}/: {', '.join(sorted(files))}")
+    if args.target == "crazyflie":
+        from empc_gen import crazyflie
+
+        print(crazyflie.vehicle(spec).summary(spec))
+        print(f"build the firmware with it: make -C {target} CRAZYFLIE_BASE=<firmware checkout>")
     return 0
 
 
@@ -235,11 +240,12 @@ def _parser() -> argparse.ArgumentParser:
                                "controller, its .empc file and report.json into a new directory")
     _structure_flags(build_cmd)
     _output_flags(build_cmd, "output")
-    build_cmd.add_argument("--target", choices=["host", "cortex-m4f", "cortex-m0plus"],
+    build_cmd.add_argument("--target", choices=["host", "cortex-m4f", "cortex-m0plus", "crazyflie"],
                            default="host", help="compile for this processor: record the "
                            "flags, section sizes and (Cortex-M, emulated) worst-case "
                            "instructions in report.json and check the spec's budgets "
-                           "(default host)")
+                           "(default host); crazyflie: measured on the Cortex-M4F, written as "
+                           "a Crazyflie out-of-tree controller app (make CRAZYFLIE_BASE=...)")
     build_cmd.set_defaults(run=_cmd_build)
     sim_cmd = sub.add_parser("sim", help="build the controller, fly the spec's [scenario] at "
                              "rate_hz against the quadrotor model, write metrics, log and plots")

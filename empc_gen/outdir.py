@@ -78,6 +78,7 @@ def write_directory(files: dict[str, bytes], directory: str | Path, *,
     staging = staging_directory(target)
     try:
         for name, data in files.items():
+            (staging / name).parent.mkdir(parents=True, exist_ok=True)
             (staging / name).write_bytes(data)
     except OSError as exc:
         shutil.rmtree(staging, ignore_errors=True)

@@ -116,8 +116,11 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
     out_dir : str or Path
         The directory to create; refused if it exists and is not empty, unless ``force``
         (then replaced atomically).
-    target : {"host", "cortex-m4f", "cortex-m0plus"}
-        Where the sizes (and on a Cortex-M target the instruction counts) are measured.
+    target : {"host", "cortex-m4f", "cortex-m0plus", "crazyflie"}
+        Where the sizes (and on a Cortex-M target the instruction counts) are measured;
+        "crazyflie" measures on the Cortex-M4F and writes an out-of-tree app
+        (`empc_gen.crazyflie`): the controller's C under ``src/`` with its glue, the
+        Makefile, Kbuild and app-config at the top.
     force : bool
         Replace an existing directory.
     separate, reduce : bool
@@ -142,11 +145,14 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
         A `SpecError` for a bad spec, a `BuildError` when compiling or a budget fails,
         a `SolverError` / `RegionLimitError` from the solve.
     """
-    from empc_gen import mcu
+    from empc_gen import crazyflie, mcu
 
     say = progress or _quiet
     destination = require_fresh_directory(out_dir, force=force)
     spec = spec_or_path if isinstance(spec_or_path, Spec) else load_spec(spec_or_path)
+    app = target == "crazyflie"   # an out-of-tree app for the Crazyflie's Cortex-M4F
+    if app:
+        crazyflie.check_spec(spec)
     if solution is None:
         solution = solve_spec(spec, separate=separate, reduce=reduce, progress=say)
     elif not _same_problem(solution.mpqp, formulate(spec)):
@@ -156,10 +162,11 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
     rendered = render(tree, spec, plan=plan)
     staging = write_directory(rendered.files, staging_directory(destination) / "out")
     try:
-        say(f"compiling for {target}")
+        core = "cortex-m4f" if app else target
+        say(f"compiling for {core}")
         measured = mcu.target_report(
-            staging, target, tree, rendered.report,
-            count=target != "host" or (budgets and spec.codegen.max_instructions is not None))
+            staging, core, tree, rendered.report,
+            count=core != "host" or (budgets and spec.codegen.max_instructions is not None))
         if budgets:
             mcu.check_budgets(measured, spec.codegen.max_flash_bytes,
                               spec.codegen.max_instructions, spec.source)
@@ -167,11 +174,16 @@ def generate(spec_or_path: Spec | str | Path, out_dir: str | Path, *, target: st
         measured_files = report_files(report)
         for name, data in measured_files.items():
             (staging / name).write_bytes(data)
+        written = rendered.files | measured_files
+        if app:
+            written = crazyflie.app_files(spec, written)
+            shutil.rmtree(staging)
+            staging = write_directory(written, staging)
     except BaseException:
         shutil.rmtree(staging.parent, ignore_errors=True)
         raise
     install_directory(staging, destination)
     shutil.rmtree(staging.parent, ignore_errors=True)
     return BuildReport(directory=destination,
-                       files=tuple(sorted(rendered.files | measured_files)), report=report,
+                       files=tuple(sorted(written)), report=report,
                        spec=spec, solution=solution, tree=tree)

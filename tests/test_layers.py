@@ -21,7 +21,7 @@ LAYERS = (
     ("spec", "reference", "formulate", "structure", "polytope", "region", "coverage",
      "solution", "oracle", "explicit", "verify", "estimator"),
     ("tree", "layout", "fixed", "report"),
-    ("emit", "toolchain", "mcu", "pipeline", "build"),
+    ("emit", "toolchain", "mcu", "crazyflie", "pipeline", "build"),
     ("sim", "sweep", "cli", "__main__", "__init__"),
 )
 RANK = {name: rank for rank, names in enumerate(LAYERS) for name in names}

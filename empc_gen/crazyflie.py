@@ -1,0 +1,146 @@
+"""The Crazyflie target: an out-of-tree controller app around the generated controller.
+
+``empc-gen build SPEC --target crazyflie -o DIR`` writes what the Crazyflie firmware's
+out-of-tree build takes (its docs, "Out-of-tree build"): ``Makefile`` (``CRAZYFLIE_BASE``
+from the environment or the make command line), ``Kbuild``, ``app-config``
+(``CONFIG_CONTROLLER_OOT=y``), ``src/Kbuild``, and in ``src/`` the generated controller
+and one glue source, ``<name>_crazyflie.c`` (`templates/crazyflie_app.c.j2`), implementing
+``controllerOutOfTreeInit/Test``, ``controllerOutOfTree`` and ``appMain``. All of it is
+rendered from templates; nothing of the firmware is copied.
+
+The firmware facts the app depends on (bitcraze/crazyflie-firmware 2a18fc29) are named
+here once: the stabilizer's 1 kHz loop (a rate must divide it), the per-motor thrust range
+of a cf2 with 2.1+ propellers (``THRUST_MAX`` 0.12 N, ``THRUST_MIN`` 0.0128 N per motor:
+src/platform/interface/platform_defaults_cf2.h) and its ``CF_MASS`` (0.029 kg). The glue
+converts with the build's own ``THRUST_MAX``; the spec is checked against the stock one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from empc_gen.errors import SpecError
+from empc_gen.spec import AXES_3D, RealType, Spec
+from empc_gen.templating import render as render_template
+from empc_gen.version import __version__
+
+MAIN_LOOP_HZ = 1000          # RATE_MAIN_LOOP: the stabilizer's loop, which calls the controller
+ATTITUDE_RATE_HZ = 500       # ATTITUDE_RATE: the firmware's attitude PID
+MOTORS = 4
+THRUST_MAX_PER_MOTOR_N = 0.12    # cf2, 2.1+ propellers (0.18 with the thrust upgrade kit)
+THRUST_MIN_PER_MOTOR_N = 0.012817578393224994
+CF_MASS_KG = 0.029           # the firmware's own mass of a cf2 (0.0325 with the upgrade kit)
+JUMP_M = 1.0   # a position estimate moving more in one step restarts the estimator
+SRC = "src"
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """What the firmware's constants imply for a spec (``empc-gen info`` prints it)."""
+
+    thrust_max_n: float
+    thrust_min_n: float
+    hover_fraction: float
+    firmware_mass_kg: float
+
+    def summary(self, spec: Spec) -> str:
+        """Return one line on the spec's vehicle against the firmware's."""
+        return (f"crazyflie: 4 x THRUST_MAX = {self.thrust_max_n:.3g} N (cf2, 2.1+ "
+                f"propellers), hover {spec.vehicle.mass_kg * spec.vehicle.gravity:.3g} N = "
+                f"{100 * self.hover_fraction:.0f} % of it; the firmware's CF_MASS "
+                f"{self.firmware_mass_kg:g} kg (the law uses [vehicle] mass_kg = "
+                f"{spec.vehicle.mass_kg:g})")
+
+
+def vehicle(spec: Spec) -> Vehicle:
+    """Return the firmware's thrust range for the spec's vehicle."""
+    top = MOTORS * THRUST_MAX_PER_MOTOR_N
+    return Vehicle(thrust_max_n=top, thrust_min_n=MOTORS * THRUST_MIN_PER_MOTOR_N,
+                   hover_fraction=spec.vehicle.mass_kg * spec.vehicle.gravity / top,
+                   firmware_mass_kg=CF_MASS_KG)
+
+
+def check_spec(spec: Spec) -> None:
+    """Refuse, in one line naming the field, a spec the Crazyflie app cannot run.
+
+    Raises
+    ------
+    SpecError
+        Two axes (the thrust must come from the law), a real type other than float32 (the
+        STM32F405 has a single-precision FPU), a rate that does not divide the 1 kHz loop,
+        a reference of degree < 2 (the setpoint's acceleration needs it), or a thrust
+        range beyond the motors'.
+    """
+    source = spec.source
+    if spec.n_axes != AXES_3D:
+        raise SpecError(f"{source}: [mpc] P: the Crazyflie target needs three axes (x, y, z): "
+                        f"the thrust comes from the law")
+    if spec.codegen.real != RealType.FLOAT32:
+        raise SpecError(f"{source}: [codegen] real: the Crazyflie target takes \"float32\" (its "
+                        f"STM32F405 has a single-precision FPU), got {spec.codegen.real!r}")
+    rate = spec.codegen.rate_hz
+    if not (float(rate).is_integer() and MAIN_LOOP_HZ % int(rate) == 0):
+        raise SpecError(f"{source}: [codegen] rate_hz: the Crazyflie's stabilizer runs at "
+                        f"{MAIN_LOOP_HZ} Hz and calls the controller every tick; the rate must "
+                        f"divide it (100, 200, 250, 500...), got {rate:g}")
+    if spec.mpc.reference_degree < 2:
+        raise SpecError(f"{source}: [mpc] reference_degree: the Crazyflie target extrapolates "
+                        f"the setpoint's acceleration over the horizon, which needs degree >= 2, "
+                        f"got {spec.mpc.reference_degree}")
+    cf = vehicle(spec)
+    if spec.vehicle.thrust_max_n is not None and spec.vehicle.thrust_max_n > cf.thrust_max_n:
+        raise SpecError(f"{source}: [vehicle] thrust_max_n: {spec.vehicle.thrust_max_n:g} N is "
+                        f"beyond the motors' 4 x THRUST_MAX = {cf.thrust_max_n:.3g} N (cf2, 2.1+ "
+                        f"propellers); lower it (and the box it bounds)")
+    if spec.vehicle.thrust_min_n is not None and spec.vehicle.thrust_min_n < cf.thrust_min_n:
+        raise SpecError(f"{source}: [vehicle] thrust_min_n: {spec.vehicle.thrust_min_n:g} N is "
+                        f"below the motors' 4 x THRUST_MIN = {cf.thrust_min_n:.3g} N; raise it "
+                        f"(and the box it bounds)")
+
+
+def _setpoint_weights(spec: Spec) -> tuple[list[float], list[float]]:
+    """Per control point j of the horizon's reference, the weights of v and a.
+
+    p + v t + a t^2 / 2 over [0, T] is exactly the degree-m Bezier curve with control
+    points ``p + v T j / m + a T^2 / 2 j (j - 1) / (m (m - 1))`` (the Bernstein form of s and
+    s^2, t = T s).
+    """
+    m, horizon = spec.mpc.reference_degree, spec.mpc.horizon_s
+    j = np.arange(m + 1, dtype=float)
+    return (list(horizon * j / m), list(0.5 * horizon**2 * j * (j - 1) / (m * (m - 1))))
+
+
+def _context(spec: Spec) -> dict[str, Any]:
+    velocity_weight, accel_weight = _setpoint_weights(spec)
+    return {
+        "name": spec.name, "NAME": spec.name.upper(), "version": __version__,
+        "rate_hz": int(spec.codegen.rate_hz), "main_loop_hz": MAIN_LOOP_HZ,
+        "n_points": spec.mpc.reference_degree + 1,
+        "velocity_weight": [f"{float(w)!r}f" for w in velocity_weight],
+        "accel_weight": [f"{float(w) + 0.0!r}f" for w in accel_weight],
+        "jump_m": f"{JUMP_M!r}f", "motors": MOTORS, "disturbance": spec.disturbance is not None,
+        "sources": [f"{spec.name}.o", f"{spec.name}_data.o", f"{spec.name}_crazyflie.o"],
+    }
+
+
+def app_files(spec: Spec, controller: dict[str, bytes]) -> dict[str, bytes]:
+    """Return the app's files: the controller's C under ``src/``, the glue and the build.
+
+    ``controller`` holds the rendered controller files; its C sources and headers go to
+    ``src/``, everything else (report.json, the .empc) stays at the top.
+    """
+    context = _context(spec)
+    files: dict[str, bytes] = {}
+    for name, data in controller.items():
+        files[f"{SRC}/{name}" if name.endswith((".c", ".h")) else name] = data
+    files[f"{SRC}/{spec.name}_crazyflie.c"] = render_template(
+        "crazyflie_app.c.j2", **context).encode()
+    files[f"{SRC}/Kbuild"] = render_template("crazyflie_src.kbuild.j2", **context).encode()
+    files["Kbuild"] = render_template("crazyflie.kbuild.j2", **context).encode()
+    files["Makefile"] = render_template("crazyflie.mk.j2", **context).encode()
+    files["app-config"] = render_template("crazyflie_app_config.j2", **context).encode()
+    return files
+
