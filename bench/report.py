@@ -382,6 +382,29 @@ def three_d(s: Section) -> list[str]:
             "misses miss: [three_d.md](three_d.md#measured)."]
 
 
+def crazyflie(s: Section) -> list[str]:
+    rows = [[str(r.get("controller")), number(r.get("mass_scale"), ".2f"), mm(r.get("rms_m")),
+             mm(r.get("mean_z_error_m")), number(r.get("max_motor_n"), ".3f")]
+            for r in s.get("flights", [])]
+    targets = s.get("targets", {})
+    glue = s.get("glue_instructions_m4f", {})
+    image = s.get("image", {})
+    added = image.get("added", {})
+    return [*table(["controller", "mass ×", "figure-eight RMS mm", "mean z error mm",
+                    "largest motor N"], rows, left=1), "",
+            f"Targets: nominal RMS ≤ Mellinger's: "
+            f"{'met' if targets.get('nominal_le_mellinger') else '**missed**'}; +15 % ≤ 0.5 × "
+            f"Mellinger's: {'met' if targets.get('heavy_le_half_mellinger') else '**missed**'}.",
+            "", f"Cortex-M4F: the step {s.get('step_instructions_m4f')} instructions worst case; "
+            f"the glue's position tick {glue.get('tick')} with the step {glue.get('step')} on "
+            f"the same inputs: the glue {glue.get('glue')}, so glue + step ≤ "
+            f"{glue.get('glue_plus_step_worst')} (target ≤ 3,000). Image: "
+            f"{image.get('app', {}).get('flash_bytes')} B flash and "
+            f"{image.get('app', {}).get('ram_bytes')} B RAM, +{added.get('flash_bytes')} and "
+            f"+{added.get('ram_bytes')} over the firmware's out-of-tree example (targets 16 KB, "
+            f"1 KB)."]
+
+
 def reference_sweep(s: Section) -> list[str]:
     rows_in: list[Section] = s.get("rows", [])
     speeds = sorted({r["speed_mps"] for r in rows_in})
@@ -654,6 +677,14 @@ SECTIONS: tuple[tuple[str, str, str, Renderer], ...] = (
      "the paper's scenario flown by a 3-D law against the 2-D one; the offline solve and "
      "the Cortex-M4F builds of the helix.",
      three_d),
+    ("crazyflie", "The Crazyflie app against the firmware's controllers (`bench/crazyflie.py`)",
+     "`examples/crazyflie.toml` built with `--target crazyflie`; its glue and controller "
+     "compiled on the host with the firmware's attitude loop, PID, Mellinger and power "
+     "distribution, flown at 1 kHz per motor on RotorPy's Crazyflie: take off to 1 m, a "
+     "figure-eight of 1.5 m × 0.75 m (three loops in 20 s, up to 1.0 m/s), land; the "
+     "plant's mass nominal and +15 % (the spec unchanged), 1 mm / 5 mm/s noise, seed 1. "
+     "The image: cf2 with the app against the firmware's own out-of-tree example.",
+     crazyflie),
     ("online_host", "Host, online: ns per call (`bench/online_host.py`)",
      "Nanoseconds per call on this host, timed in C (`clock_gettime`): the generated "
      "`empc_solve` and `empc_step` (float32, `-O2`) beside DAQP's C library on the same QP "

@@ -11,6 +11,7 @@ import json
 import shutil
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -143,6 +144,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from empc_gen.sim.scenario import load_scenario, reference_excess
 
     target = require_fresh_directory(args.output, force=args.force)
+    if args.plant == "crazyflie":
+        return _sim_crazyflie(args, target)
     scenario = load_scenario(args.spec)
     spec, solution = _solve(args)
     _, excesses = reference_excess(spec, scenario)
@@ -170,6 +173,44 @@ def _cmd_sim(args: argparse.Namespace) -> int:
                 "reference_accel_max_mps2", "status_counts"):
         print(f"{key}: {figures[key]}")
     print(f"wrote {target}/: {', '.join(p.name for p in written)} and controller/")
+    return 0
+
+
+def _sim_crazyflie(args: argparse.Namespace, target: Path) -> int:
+    """``sim --plant crazyflie``: the app, the firmware's PID and Mellinger on one stream."""
+    from empc_gen.crazyflie import find_firmware
+    from empc_gen.pipeline import generate
+    from empc_gen.sim import crazyflie_sil as sil
+
+    staging = staging_directory(target)
+    try:
+        base = (Path(args.firmware) if args.firmware
+                else find_firmware(staging / "firmware"))
+        if base is None:
+            raise EmpcError("--plant crazyflie needs the Crazyflie firmware: --firmware PATH, "
+                            "or CRAZYFLIE_BASE (a tree) or CRAZYFLIE_FIRMWARE (a tree or tarball)")
+        sil.require_firmware(base)
+        built = generate(args.spec, staging / "app", target="crazyflie", budgets=False,
+                         progress=_progress)
+        _progress("compiling the app with the firmware's controllers for the host")
+        module = sil.build_sil(built.directory, base, staging / "sil")
+        eight = sil.FigureEight()
+        logs = {}
+        for name in sil.CONTROLLERS:
+            _progress(f"flying {name}: {eight.end + 1.0:g} s at 1 kHz on RotorPy's Crazyflie")
+            logs[name] = sil.fly(module, name, eight, duration_s=eight.end + 1.0,
+                                 position_noise_m=0.001, velocity_noise_mps=0.005, seed=1)
+        figures, written = sil.write_report(logs, eight, staging)
+        shutil.rmtree(staging / "sil", ignore_errors=True)
+        shutil.rmtree(staging / "firmware", ignore_errors=True)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    install_directory(staging, target)
+    for name, row in figures["controllers"].items():
+        print(f"{name}: figure-eight RMS {1e3 * row['rms_m']:.1f} mm, largest motor "
+              f"{row['max_motor_n']:.3f} N")
+    print(f"wrote {target}/: {', '.join(p.name for p in written)} and app/")
     return 0
 
 
@@ -251,9 +292,13 @@ def _parser() -> argparse.ArgumentParser:
                              "rate_hz against the quadrotor model, write metrics, log and plots")
     _structure_flags(sim_cmd)
     _output_flags(sim_cmd, "report")
-    sim_cmd.add_argument("--plant", choices=list(PLANTS),
+    sim_cmd.add_argument("--firmware", metavar="PATH",
+                         help="--plant crazyflie: the firmware tree (else CRAZYFLIE_BASE)")
+    sim_cmd.add_argument("--plant", choices=[*PLANTS, "crazyflie"],
                          default="builtin", help="the quadrotor flown: ours, or RotorPy's "
-                         "(cmd_ctatt) without or with its aerodynamic drag")
+                         "(cmd_ctatt) without or with its aerodynamic drag; crazyflie: the "
+                         "--target crazyflie app with the firmware's attitude loop, beside its "
+                         "PID and Mellinger, on RotorPy's Crazyflie at 1 kHz")
     sim_cmd.set_defaults(run=_cmd_sim)
     sweep_cmd = sub.add_parser("sweep", help="solve, certify and check every combination of "
                                "varied spec fields in parallel (Dask); exit 1 if any fails")

@@ -17,12 +17,17 @@ converts with the build's own ``THRUST_MAX``; the spec is checked against the st
 
 from __future__ import annotations
 
+import os
+import re
+import subprocess
+import tarfile
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from empc_gen.errors import SpecError
+from empc_gen.errors import BuildError, SpecError
 from empc_gen.spec import AXES_3D, RealType, Spec
 from empc_gen.templating import render as render_template
 from empc_gen.version import __version__
@@ -144,3 +149,56 @@ def app_files(spec: Spec, controller: dict[str, bytes]) -> dict[str, bytes]:
     files["app-config"] = render_template("crazyflie_app_config.j2", **context).encode()
     return files
 
+
+
+@dataclass(frozen=True)
+class FirmwareImage:
+    """A cf2 image built by the firmware's make: its size report and the build's output."""
+
+    elf: Path
+    flash_bytes: int
+    ram_bytes: int
+    log: str
+
+
+def find_firmware(scratch: Path, tarball: Path | None = None) -> Path | None:
+    """Return a firmware tree, or None when none is given.
+
+    ``$CRAZYFLIE_BASE`` (a tree), else ``$CRAZYFLIE_FIRMWARE`` (a tree, or a tarball unpacked
+    into ``scratch``), else ``tarball`` unpacked.
+    """
+    if os.environ.get("CRAZYFLIE_BASE"):
+        return Path(os.environ["CRAZYFLIE_BASE"])
+    given = os.environ.get("CRAZYFLIE_FIRMWARE")
+    source = Path(given) if given else tarball
+    if source is None or not source.exists():
+        return None
+    if source.is_dir():
+        return source
+    with tarfile.open(source) as archive:
+        archive.extractall(scratch, filter="tar")
+    return scratch / "crazyflie-firmware"
+
+
+def build_firmware(app: Path, base: Path, *, jobs: int = 2) -> FirmwareImage:
+    """Build cf2 with an app directory (``make cf2_defconfig``, then ``make``) in place.
+
+    A tree without ``.git`` gets ``build/build_info.json`` (the version script's fallback).
+    """
+    build = app / "build"
+    build.mkdir(exist_ok=True)
+    if not (base / ".git").exists() and not (build / "build_info.json").exists():
+        (build / "build_info.json").write_text('{"tag": "2a18fc29"}\n')
+    log = ""
+    for cmd in (["make", "cf2_defconfig", f"CRAZYFLIE_BASE={base}"],
+                ["make", "-j", str(jobs), f"CRAZYFLIE_BASE={base}"]):
+        proc = subprocess.run(cmd, cwd=app, capture_output=True, text=True)
+        log += proc.stdout + proc.stderr
+        if proc.returncode != 0:
+            raise BuildError(f"{' '.join(cmd[:2])} in {app} failed:\n{log[-3000:]}")
+    flash = re.search(r"Flash \|\s+(\d+)/", log)
+    ram = re.search(r"RAM\s+\|\s+(\d+)/", log)
+    if flash is None or ram is None:
+        raise BuildError(f"{app}: the firmware's size report is missing from its build output")
+    return FirmwareImage(elf=build / "cf2.elf", flash_bytes=int(flash.group(1)),
+                         ram_bytes=int(ram.group(1)), log=log)

@@ -7,7 +7,6 @@ import os
 import re
 import shutil
 import subprocess
-import tarfile
 import tomllib
 from pathlib import Path
 
@@ -107,48 +106,55 @@ def test_the_makefile_refuses_a_missing_or_wrong_firmware_tree(app: Path, tmp_pa
     assert f"CRAZYFLIE_BASE={tmp_path} is not a Crazyflie firmware tree" in wrong.stderr
 
 
-def firmware_tree(tmp_path: Path) -> Path | None:
-    """A firmware checkout: $CRAZYFLIE_FIRMWARE (a tree or the tarball), else the shared
-    tarball unpacked into tmp_path; None when neither is there."""
-    given = os.environ.get("CRAZYFLIE_FIRMWARE")
-    source = Path(given) if given else TARBALL
-    if source.is_dir():
-        return source
-    if not source.is_file():
-        return None
-    with tarfile.open(source) as archive:
-        archive.extractall(tmp_path, filter="tar")
-    return tmp_path / "crazyflie-firmware"
+@pytest.fixture(scope="module")
+def firmware(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The firmware: $CRAZYFLIE_BASE, $CRAZYFLIE_FIRMWARE, or the shared tarball unpacked."""
+    base = crazyflie.find_firmware(tmp_path_factory.mktemp("fw"), TARBALL)
+    if base is None:
+        pytest.skip(f"no firmware: set CRAZYFLIE_BASE or CRAZYFLIE_FIRMWARE, or provide {TARBALL}")
+    return base
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
-def test_the_firmware_builds_with_the_app(app: Path, tmp_path: Path) -> None:
+def test_the_firmware_builds_with_the_app(app: Path, firmware: Path, tmp_path: Path) -> None:
     """cf2 with the app (make cf2_defconfig, then make), by the firmware's own build and
-    flags (-Os -Werror): it links,
-    the image holds our controllerOutOfTree and step, and no warning is printed."""
-    base = firmware_tree(tmp_path)
-    if base is None:
-        pytest.skip(f"no firmware: set CRAZYFLIE_FIRMWARE or provide {TARBALL}")
+    flags (-Os -Werror): it links, the image holds our controllerOutOfTree and step, and
+    no warning is printed."""
     work = tmp_path / "app"
     shutil.copytree(app, work)
-    (work / "build").mkdir()
-    (work / "build" / "build_info.json").write_text('{"tag": "2a18fc29"}\n')  # no .git
-    jobs = str(max(1, min(4, os.cpu_count() or 1)))
-    config = subprocess.run(["make", "cf2_defconfig", f"CRAZYFLIE_BASE={base}"], cwd=work,
-                            capture_output=True, text=True)
-    assert config.returncode == 0, (config.stdout + config.stderr)[-2000:]
-    proc = subprocess.run(["make", "-j", jobs, f"CRAZYFLIE_BASE={base}"], cwd=work,
-                          capture_output=True, text=True)
-    log = proc.stdout + proc.stderr
-    assert proc.returncode == 0, log[-4000:]
-    assert "warning:" not in log
-    elf = work / "build" / "cf2.elf"
-    symbols = subprocess.run(["arm-none-eabi-nm", str(elf)], capture_output=True, text=True,
-                             check=True).stdout.split()
+    image = crazyflie.build_firmware(work, firmware, jobs=max(1, min(4, os.cpu_count() or 1)))
+    assert "warning:" not in image.log
+    symbols = subprocess.run(["arm-none-eabi-nm", str(image.elf)], capture_output=True,
+                             text=True, check=True).stdout.split()
     for name in ("controllerOutOfTree", "controllerOutOfTreeInit", "cf_step", "cf_tables"):
         assert name in symbols
-    assert re.search(r"Flash \|\s+\d+/", log) and (work / "build" / "cf2.bin").stat().st_size
+    assert 200_000 < image.flash_bytes < 1_032_192 and 0 < image.ram_bytes < 131_072
+
+
+@pytest.mark.slow
+def test_the_sil_flies_the_app_beside_the_firmware_s_mellinger(app: Path, firmware: Path,
+                                                              tmp_path: Path) -> None:
+    """One loop of the figure-eight at 1 kHz on RotorPy's Crazyflie with the firmware's
+    attitude PID: the harness is checked by the firmware's own Mellinger (it flies the same
+    setpoints within 4 cm RMS, which a wrong motor map, frame or unit would not), and the
+    app tracks at least as closely; both take off, land and stop their motors."""
+    pytest.importorskip("rotorpy")
+    from empc_gen.sim import crazyflie_sil as sil
+
+    module = sil.build_sil(app, firmware, tmp_path)
+    eight = sil.FigureEight(loops=1, duration_s=20.0 / 3)
+    figures = {}
+    for controller in ("mellinger", "empc"):
+        log = sil.fly(module, controller, eight, duration_s=eight.end + 0.5,
+                      position_noise_m=0.001, velocity_noise_mps=0.005, seed=1)
+        figures[controller] = log.rms_error(eight.eight_start, eight.eight_end)
+        hover = (log.t > eight.takeoff_s + 0.5) & (log.t < eight.eight_start)
+        assert np.all(np.abs(log.position[hover, 2] - eight.height) < 0.05), controller
+        assert np.all(log.motors[log.t > eight.end + 0.05] == 0.0)     # stopped
+        assert log.position[-1, 2] < 0.02                                # landed
+    assert figures["mellinger"] < 0.04, figures
+    assert figures["empc"] <= figures["mellinger"], figures
 
 
 def test_the_spec_example_is_a_valid_crazyflie_spec() -> None:
@@ -158,3 +164,18 @@ def test_the_spec_example_is_a_valid_crazyflie_spec() -> None:
     assert cf.thrust_max_n == pytest.approx(0.48)
     assert spec.vehicle.thrust_max_n is not None and spec.vehicle.thrust_max_n <= cf.thrust_max_n
     assert 0.5 < cf.hover_fraction < 0.8
+
+
+def test_sim_on_the_crazyflie_needs_a_firmware(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("CRAZYFLIE_BASE", raising=False)
+    monkeypatch.delenv("CRAZYFLIE_FIRMWARE", raising=False)
+    out = tmp_path / "flight"
+    assert main(["sim", str(CF_TOML), "--plant", "crazyflie", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--plant crazyflie needs the Crazyflie firmware" in err and "Traceback" not in err
+    assert not out.exists()
+    assert main(["sim", str(CF_TOML), "--plant", "crazyflie", "--firmware", str(tmp_path),
+                 "-o", str(out)]) == 2
+    assert "not a Crazyflie firmware tree" in capsys.readouterr().err
+    assert not out.exists()

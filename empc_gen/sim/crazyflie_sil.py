@@ -1,0 +1,456 @@
+"""The Crazyflie SIL: the app and the firmware's own controllers on a host, at 1 kHz.
+
+The app's glue and the generated controller (``empc-gen build --target crazyflie``) are
+compiled on the host together with the firmware's attitude and position PIDs, its PID and
+Mellinger controllers and its power distribution (the sources its ``bindings/setup.py``
+builds on a host, with ``-DUNIT_TEST_MODE``), and a harness of ours
+(`templates/crazyflie_sil.c.j2`: one stabilizer tick, then ``powerDistribution`` and
+``powerDistributionCap``, the motors' thrusts in newtons). cffi builds it; no SWIG.
+
+The plant is RotorPy's Crazyflie (``rotorpy.vehicles.crazyflie_params``) driven per motor:
+its equations of motion and motor lag (``Multirotor._s_dot_fn``), integrated here by
+classical RK4 at the stabilizer's 1 ms (RotorPy's own ``step`` runs an adaptive RK45 per
+call, 9 ms a step; the equations are the same). The Crazyflie's world (x forward, y left,
+z up) and body (FLU) are RotorPy's frames; its motors M1..M4 (front right, back right,
+back left, front left) are RotorPy's rotors r2, r3, r4, r1 (the same positions and spin
+directions). A ground at z = 0 holds the vehicle before take-off. The state the
+controllers see is the firmware estimator's in kind: the plant's position, velocity,
+attitude and body rates, plus Gaussian noise.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import subprocess
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from empc_gen.bezier import FloatArray
+from empc_gen.errors import BuildError, EmpcError
+from empc_gen.templating import render as render_template
+from empc_gen.version import __version__
+
+# The firmware's sources the harness links (bindings/setup.py at 2a18fc29 lists them as
+# building on a host), and their include directories.
+FIRMWARE_SOURCES = (
+    "src/modules/src/controller/controller_pid.c",
+    "src/modules/src/controller/position_controller_pid.c",
+    "src/modules/src/controller/attitude_pid_controller.c",
+    "src/modules/src/controller/controller_mellinger.c",
+    "src/modules/src/power_distribution_quadrotor.c",
+    "src/utils/src/pid.c",
+    "src/utils/src/filter.c",
+    "src/utils/src/num.c",
+)
+FIRMWARE_INCLUDES = (
+    "src/modules/interface", "src/modules/interface/controller",
+    "src/modules/interface/kalman_core", "src/modules/interface/outlierfilter",
+    "src/hal/interface", "src/utils/interface/lighthouse", "src/utils/interface", "src/config",
+    "src/drivers/interface", "src/platform/interface", "vendor/CMSIS/CMSIS/DSP/Include",
+    "vendor/CMSIS/CMSIS/Core/Include",
+)
+CONTROLLERS = {"empc": 0, "pid": 1, "mellinger": 2}
+TICK_S = 0.001
+ROTOR_OF_MOTOR = (1, 2, 3, 0)   # M1..M4 -> RotorPy's r2, r3, r4, r1 (index of rotor)
+GRAVITY = 9.81
+
+
+def require_firmware(base: Path) -> Path:
+    """Return a firmware tree, or refuse a path that is not one (one line)."""
+    if not (base / "tools" / "make" / "oot.mk").is_file():
+        raise BuildError(f"{base}: not a Crazyflie firmware tree (no tools/make/oot.mk)")
+    return base
+
+
+def _run(cmd: list[str], cwd: Path, what: str) -> None:
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise BuildError(f"{what} failed:\n{(proc.stdout + proc.stderr)[-3000:]}")
+
+
+def configure(app: Path, base: Path, work: Path) -> tuple[str, Path, Path]:
+    """Copy the app into work/app and make the firmware's autoconf.h for a cf2 there.
+
+    Returns the controller's name, the copy and the header (as the firmware's build makes
+    it: ``make cf2_defconfig``, then its ``include/generated/autoconf.h`` target).
+    """
+    name = next(p.name[:-len("_crazyflie.c")] for p in (app / "src").glob("*_crazyflie.c"))
+    copy = work / "app"
+    shutil.copytree(app, copy, dirs_exist_ok=True)
+    _run(["make", "cf2_defconfig", f"CRAZYFLIE_BASE={base}"], copy, "make cf2_defconfig")
+    _run(["make", "-C", str(base), f"KBUILD_OUTPUT={copy / 'build'}", f"OOT={copy}",
+          "include/generated/autoconf.h"], copy, "the firmware's autoconf.h")
+    return name, copy, copy / "build" / "include" / "generated" / "autoconf.h"
+
+
+def _host_flags(base: Path, autoconf: Path, src: Path) -> list[str]:
+    """Return the firmware's include directories and configuration, as its host build has them."""
+    return [*(f"-I{base / d}" for d in FIRMWARE_INCLUDES), f"-I{autoconf.parent}", f"-I{src}",
+            "-include", str(autoconf), "-DUNIT_TEST_MODE"]
+
+
+@dataclass(frozen=True)
+class GlueCount:
+    """Cortex-M4F instructions of one position tick of the glue (emulated).
+
+    ``tick`` is the glue with the step, ``step`` the step alone on the same arguments and
+    state, ``glue`` their difference (the glue's own share), each the largest over the
+    inputs.
+    """
+
+    tick: int
+    step: int
+    glue: int
+
+
+def glue_instructions(app: Path, firmware: Path, work: Path,
+                      inputs: list[FloatArray]) -> GlueCount:
+    """Count the glue's position tick on the Cortex-M4F over some states and setpoints.
+
+    ``inputs``: rows of 16 floats, the state's position, velocity and quaternion (x, y,
+    z, w) and the setpoint's position and velocity (Crazyflie frame). The first tick only
+    primes the estimator; each later one is counted with the step and the step alone
+    (`templates/crazyflie_glue_driver.c.j2`).
+    """
+    import struct
+
+    from empc_gen.mcu.emulator import Machine
+    from empc_gen.mcu.link import linker_script
+    from empc_gen.toolchain import compile_objects, get_target, link_flags, run_tool
+
+    base = require_firmware(firmware.resolve())
+    name, copy, autoconf = configure(app, base, work)
+    tgt = get_target("cortex-m4f")
+    out = work / "m4f"
+    out.mkdir(exist_ok=True)
+    objects = compile_objects(copy / "src", tgt, out, name=name)
+    flags = [*tgt.cflags, "-w", *_host_flags(base, autoconf, copy / "src")]
+    driver = out / "crazyflie_glue_driver.c"
+    driver.write_text(render_template("crazyflie_glue_driver.c.j2", name=name,
+                                      NAME=name.upper(), version=__version__))
+    run_tool([tgt.cc, *flags, "-c", str(driver), "-o", str(out / "crazyflie_glue_driver.o")],
+             "compiling the glue's emulation driver")
+    run_tool([tgt.cc, *flags, f"-D{name}_step=mcu_driver_step_spy", "-c",
+              str(copy / "src" / f"{name}_crazyflie.c"), "-o", str(out / "glue.o")],
+             "compiling the glue for the Cortex-M4F")
+    script = linker_script(out / "glue.ld", entry="mcu_driver_glue",
+                           driver="*crazyflie_glue_driver.o(.text .text.*)")
+    elf = out / "glue.elf"
+    ldflags, ldlibs = link_flags(tgt)
+    run_tool([tgt.cc, *ldflags, "-T", str(script), str(out / "crazyflie_glue_driver.o"),
+              str(out / "glue.o"), *map(str, objects), *ldlibs, "-o", str(elf)],
+             "linking the glue for the Cortex-M4F")
+    machine = Machine(elf, tgt)
+    machine.reset()
+    machine.call("mcu_driver_init")
+    worst = GlueCount(0, 0, 0)
+    for k, row in enumerate(inputs):
+        machine.write("mcu_driver_in", struct.pack("<16f", *row))
+        machine.write("mcu_driver_tick", struct.pack("<I", 10 * k))  # a position tick
+        tick = machine.call("mcu_driver_glue", count_from="mcu_driver_end")
+        step = machine.call("mcu_driver_replay", count_from="mcu_driver_end")
+        if k > 0:   # the first step after init only primes the estimator
+            worst = GlueCount(max(worst.tick, tick), max(worst.step, step),
+                              max(worst.glue, tick - step))
+    return worst
+
+
+def build_sil(app: Path, firmware: Path, work: Path) -> Any:
+    """Compile the app, the firmware's controllers and the harness into one host module.
+
+    Parameters
+    ----------
+    app : Path
+        A directory written by ``empc-gen build --target crazyflie``.
+    firmware : Path
+        The firmware tree (``CRAZYFLIE_BASE``).
+    work : Path
+        A scratch directory: the configured copy of the app and the module.
+
+    Returns
+    -------
+    module
+        The cffi module: ``lib.sil_init(controller)``, ``lib.sil_tick(tick, state,
+        setpoint, motors)``, and its ``ffi``.
+    """
+    from cffi import FFI
+
+    base = require_firmware(firmware.resolve())
+    name, copy, autoconf = configure(app, base, work)
+    harness = work / f"{name}_sil.c"
+    harness.write_text(render_template("crazyflie_sil.c.j2", name=name, version=__version__))
+    ffi = FFI()
+    ffi.cdef("void sil_init(int controller);\n"
+             "void sil_tick(unsigned int tick, const double state[13], "
+             "const double setpoint[11], double motors[4]);")
+    module = f"_{name}_crazyflie_sil"
+    sources = [str(base / s) for s in FIRMWARE_SOURCES]
+    sources += [str(p) for p in sorted((copy / "src").glob("*.c"))] + [str(harness)]
+    ffi.set_source(module, "", sources=sources,
+                   extra_compile_args=["-O2", *_host_flags(base, autoconf, copy / "src"),
+                                       "-fno-strict-aliasing", "-w"],
+                   libraries=["m"])
+    try:
+        built = ffi.compile(tmpdir=str(work), verbose=False)
+    except Exception as exc:  # distutils' CompileError and friends
+        raise BuildError(f"compiling the Crazyflie SIL failed: {exc}") from None
+    return load_sil(Path(built))
+
+
+def load_sil(path: Path) -> Any:
+    """Import a module `build_sil` compiled (``module.__file__``; in another process too)."""
+    module = path.name.split(".")[0]
+    spec = importlib.util.spec_from_file_location(module, path)
+    assert spec is not None and spec.loader is not None
+    loaded = importlib.util.module_from_spec(spec)
+    sys.modules[module] = loaded
+    spec.loader.exec_module(loaded)
+    return loaded
+
+
+class CrazyfliePlant:
+    """RotorPy's Crazyflie, one motor thrust each, RK4 at 1 ms, on a ground at z = 0."""
+
+    def __init__(self, position: FloatArray, *, mass_scale: float = 1.0) -> None:
+        try:
+            from rotorpy.vehicles.crazyflie_params import quad_params
+            from rotorpy.vehicles.multirotor import Multirotor
+        except ImportError:
+            raise EmpcError("the Crazyflie SIL needs RotorPy: pip install rotorpy==3.0.0") from None
+        params = dict(quad_params)
+        params["mass"] = float(params["mass"]) * mass_scale
+        self.mass = params["mass"]
+        state = {"x": np.asarray(position, dtype=float), "v": np.zeros(3),
+                 "q": np.array([0.0, 0.0, 0.0, 1.0]), "w": np.zeros(3), "wind": np.zeros(3),
+                 "rotor_speeds": np.zeros(4)}
+        self._multirotor = Multirotor(params, initial_state=state,
+                                      control_abstraction="cmd_motor_thrusts", aero=False)
+        self._pack, self._unpack = Multirotor._pack_state, Multirotor._unpack_state
+        self.s = self._pack(state)
+        self.thrust_max = float(params["k_eta"]) * float(params["rotor_speed_max"]) ** 2
+
+    def state(self) -> dict[str, FloatArray]:
+        """Return the plant's state (RotorPy's keys: x, v, q (x, y, z, w), w (rad/s))."""
+        return dict(self._unpack(self.s))
+
+    def step(self, motors_n: FloatArray, dt: float = TICK_S) -> None:
+        """Advance dt with the motors' commanded thrusts (M1..M4, N), held."""
+        rotors = np.empty(4)
+        rotors[list(ROTOR_OF_MOTOR)] = np.clip(motors_n, 0.0, self.thrust_max)
+        speeds = self._multirotor.get_cmd_motor_speeds(self.state(),
+                                                       {"cmd_motor_thrusts": rotors})
+        speeds = np.clip(speeds, self._multirotor.rotor_speed_min,
+                         self._multirotor.rotor_speed_max)
+
+        def f(s: FloatArray) -> FloatArray:
+            return np.asarray(self._multirotor._s_dot_fn(0.0, s, speeds))
+
+        s = self.s
+        k1 = f(s)
+        k2 = f(s + 0.5 * dt * k1)
+        k3 = f(s + 0.5 * dt * k2)
+        k4 = f(s + dt * k3)
+        s = s + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        s[6:10] /= np.linalg.norm(s[6:10])
+        if s[2] < 0.0:           # the ground: it holds (no bounce, no sliding)
+            s[2] = 0.0
+            if s[5] < 0.0:
+                s[3:6] = 0.0
+        self.s = s
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """What the high-level commander streams: position, velocity, acceleration, yaw."""
+
+    position: FloatArray
+    velocity: FloatArray
+    acceleration: FloatArray
+    yaw_deg: float = 0.0
+    stop: bool = False
+
+
+def _smooth(tau: float) -> tuple[float, float, float]:
+    """Quintic smoothstep on [0, 1] and its first two derivatives (C2 at both ends)."""
+    t = min(max(tau, 0.0), 1.0)
+    inside = 0.0 < tau < 1.0
+    return (10 * t**3 - 15 * t**4 + 6 * t**5, (30 * t**2 - 60 * t**3 + 30 * t**4) * inside,
+            (60 * t - 180 * t**2 + 120 * t**3) * inside)
+
+
+@dataclass(frozen=True)
+class FigureEight:
+    """The SIL's setpoints: take off, a figure-eight, land, stop.
+
+    Take off to ``height``, a figure-eight ``width`` x ``width / 2`` for ``loops`` loops in
+    ``duration_s`` (its speed ramped in and out over ``ramp_s``, C2), hover, land, stop.
+    The eight: x = (w / 2) sin(phi), y = (w / 4) sin(2 phi).
+    """
+
+    height: float = 1.0
+    width: float = 1.5
+    loops: int = 3
+    duration_s: float = 20.0
+    takeoff_s: float = 2.0
+    hover_s: float = 1.0
+    ramp_s: float = 2.0
+    land_s: float = 2.0
+
+    @property
+    def eight_start(self) -> float:
+        """When the figure-eight starts (its speed ramps in from there)."""
+        return self.takeoff_s + self.hover_s
+
+    @property
+    def eight_end(self) -> float:
+        """When the figure-eight has ramped out (the RMS window's end)."""
+        return self.eight_start + self.duration_s + self.ramp_s
+
+    @property
+    def end(self) -> float:
+        """When the stop is sent (after the landing)."""
+        return self.eight_end + self.hover_s + self.land_s
+
+    def __call__(self, t: float) -> Setpoint:
+        """Return the setpoint at t."""
+        zero = np.zeros(3)
+        h = self.height
+        if t < self.takeoff_s:                              # take-off: 0 -> h
+            s, ds, dds = _smooth(t / self.takeoff_s)
+            return Setpoint(np.array([0.0, 0.0, h * s]),
+                            np.array([0.0, 0.0, h * ds / self.takeoff_s]),
+                            np.array([0.0, 0.0, h * dds / self.takeoff_s**2]))
+        if t >= self.end:
+            return Setpoint(zero, zero, zero, stop=True)
+        land_start = self.end - self.land_s
+        if t >= land_start:                                 # landing: h -> 0
+            s, ds, dds = _smooth((t - land_start) / self.land_s)
+            return Setpoint(np.array([0.0, 0.0, h * (1 - s)]),
+                            np.array([0.0, 0.0, -h * ds / self.land_s]),
+                            np.array([0.0, 0.0, -h * dds / self.land_s**2]))
+        omega = 2 * np.pi * self.loops / self.duration_s
+        # the phase: its rate ramps 0 -> omega over ramp_s at the start, back to 0 at the end
+        tau = min(max(t - self.eight_start, 0.0), self.duration_s + self.ramp_s)
+        up = _smooth(tau / self.ramp_s)
+        down = _smooth((tau - self.duration_s) / self.ramp_s)
+        rate = omega * (up[0] - down[0])
+        accel = omega * (up[1] - down[1]) / self.ramp_s
+        phase = omega * (self._integral(tau / self.ramp_s) * self.ramp_s
+                         - self._integral((tau - self.duration_s) / self.ramp_s) * self.ramp_s)
+        a, b = self.width / 2, self.width / 4
+        pos = np.array([a * np.sin(phase), b * np.sin(2 * phase), h])
+        vel = np.array([a * np.cos(phase) * rate, 2 * b * np.cos(2 * phase) * rate, 0.0])
+        acc = np.array([a * (np.cos(phase) * accel - np.sin(phase) * rate**2),
+                        2 * b * (np.cos(2 * phase) * accel - 2 * np.sin(2 * phase) * rate**2), 0.0])
+        return Setpoint(pos, vel, acc)
+
+    @staticmethod
+    def _integral(tau: float) -> float:
+        """Return the integral of the smoothstep from 0 to tau (past 1, plus tau - 1)."""
+        t = min(max(tau, 0.0), 1.0)
+        return 2.5 * t**4 - 3 * t**5 + t**6 + max(tau - 1.0, 0.0)
+
+
+@dataclass(frozen=True)
+class SilLog:
+    """A SIL flight at 100 Hz: time, position, the setpoint's position, motors' thrusts."""
+
+    t: FloatArray
+    position: FloatArray
+    reference: FloatArray
+    motors: FloatArray
+
+    def rms_error(self, start: float, end: float) -> float:
+        """Return the 3-D RMS tracking error over [start, end)."""
+        window = (self.t >= start) & (self.t < end)
+        err = np.linalg.norm(self.position[window] - self.reference[window], axis=1)
+        return float(np.sqrt(np.mean(err**2)))
+
+
+def fly(module: Any, controller: str, setpoints: Callable[[float], Setpoint], *,
+        duration_s: float, mass_scale: float = 1.0, position_noise_m: float = 0.0,
+        velocity_noise_mps: float = 0.0, seed: int = 0) -> SilLog:
+    """Fly one controller at 1 kHz on RotorPy's Crazyflie; log at 100 Hz."""
+    if controller not in CONTROLLERS:
+        raise EmpcError(f"unknown controller {controller!r}; one of {', '.join(CONTROLLERS)}")
+    lib, ffi = module.lib, module.ffi
+    lib.sil_init(CONTROLLERS[controller])
+    plant = CrazyfliePlant(np.zeros(3), mass_scale=mass_scale)
+    rng = np.random.default_rng(seed)
+    state_c, setpoint_c = ffi.new("double[13]"), ffi.new("double[11]")
+    motors_c = ffi.new("double[4]")
+    rows: list[tuple[float, FloatArray, FloatArray, FloatArray]] = []
+    for tick in range(round(duration_s / TICK_S)):
+        t = tick * TICK_S
+        s = plant.state()
+        sp = setpoints(t)
+        noisy_p = s["x"] + rng.normal(0.0, position_noise_m, 3) if position_noise_m else s["x"]
+        noisy_v = s["v"] + rng.normal(0.0, velocity_noise_mps, 3) if velocity_noise_mps else s["v"]
+        state_c[0:13] = [*noisy_p, *noisy_v, *s["q"], *np.degrees(s["w"])]
+        setpoint_c[0:11] = [*sp.position, *sp.velocity, *sp.acceleration, sp.yaw_deg,
+                            1.0 if sp.stop else 0.0]
+        lib.sil_tick(tick, state_c, setpoint_c, motors_c)
+        motors = np.array(list(motors_c))
+        if tick % 10 == 0:
+            rows.append((t, s["x"].copy(), sp.position.copy(), motors))
+        plant.step(motors)
+    return SilLog(t=np.array([r[0] for r in rows]), position=np.array([r[1] for r in rows]),
+                  reference=np.array([r[2] for r in rows]), motors=np.array([r[3] for r in rows]))
+
+
+def write_report(logs: dict[str, SilLog], eight: FigureEight, out: Path) -> tuple[
+        dict[str, Any], list[Path]]:
+    """Write metrics.json, log.csv and two plots of SIL flights on one setpoint stream."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures: dict[str, Any] = {
+        "scenario": {"height_m": eight.height, "width_m": eight.width, "loops": eight.loops,
+                     "duration_s": eight.duration_s, "window_s": [eight.eight_start,
+                                                                  eight.eight_end]},
+        "controllers": {name: {"rms_m": log.rms_error(eight.eight_start, eight.eight_end),
+                               "max_motor_n": float(log.motors.max()),
+                               "landed_z_m": float(log.position[-1, 2])}
+                        for name, log in logs.items()}}
+    (out / "metrics.json").write_text(json.dumps(figures, indent=2, sort_keys=True) + "\n")
+    first = next(iter(logs.values()))
+    columns = ["t", "ref_x", "ref_y", "ref_z"] + [f"{name}_{a}" for name in logs for a in "xyz"]
+    table = np.column_stack([first.t, first.reference, *[log.position for log in logs.values()]])
+    with open(out / "log.csv", "w") as stream:
+        stream.write(",".join(columns) + "\n")
+        for row in table:
+            stream.write(",".join(f"{v:.9g}" for v in row) + "\n")
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.plot(first.reference[:, 0], first.reference[:, 1], "k--", label="setpoint")
+    for name, log in logs.items():
+        ax.plot(log.position[:, 0], log.position[:, 1], label=name)
+    ax.set_xlabel("x (m, forward)")
+    ax.set_ylabel("y (m, left)")
+    ax.set_aspect("equal")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "figure_eight.png", dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, log in logs.items():
+        ax.plot(log.t, 1e3 * np.linalg.norm(log.position - log.reference, axis=1), label=name)
+    ax.axvspan(eight.eight_start, eight.eight_end, color="0.9", label="figure-eight")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("3-D error (mm)")
+    ax.set_yscale("log")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "error.png", dpi=110, metadata={"Software": None})
+    plt.close(fig)
+    return figures, [out / "metrics.json", out / "log.csv", out / "figure_eight.png",
+                     out / "error.png"]
