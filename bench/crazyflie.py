@@ -38,7 +38,9 @@ from empc_gen.sim import crazyflie_sil as sil
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "examples" / "crazyflie.toml"
-TARBALL = ROOT.parent / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz"
+TARBALL = next((p / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz" for p in ROOT.parents
+                if (p / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz").is_file()),
+               ROOT.parent / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz")
 OUT = ROOT / "build" / "bench"
 MASSES = (1.0, 1.15)
 CONTROLLERS = ("empc", "mellinger", "pid")

@@ -20,7 +20,11 @@ from empc_gen.errors import SpecError
 from empc_gen.spec import parse_spec
 
 CF_TOML = REPO / "examples" / "crazyflie.toml"
-TARBALL = REPO.parent / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz"
+# the firmware given to every developer: ../shared/crazyflie beside the checkout (or
+# beside one of its parents, where CI checks it out)
+TARBALL = next((p / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz" for p in REPO.parents
+                if (p / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz").is_file()),
+               REPO.parent / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz")
 
 
 def cf_dict() -> dict:
