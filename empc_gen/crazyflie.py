@@ -33,7 +33,6 @@ from empc_gen.templating import render as render_template
 from empc_gen.version import __version__
 
 MAIN_LOOP_HZ = 1000          # RATE_MAIN_LOOP: the stabilizer's loop, which calls the controller
-ATTITUDE_RATE_HZ = 500       # ATTITUDE_RATE: the firmware's attitude PID
 MOTORS = 4
 THRUST_MAX_PER_MOTOR_N = 0.12    # cf2, 2.1+ propellers (0.18 with the thrust upgrade kit)
 THRUST_MIN_PER_MOTOR_N = 0.012817578393224994
@@ -44,7 +43,7 @@ SRC = "src"
 
 @dataclass(frozen=True)
 class Vehicle:
-    """What the firmware's constants imply for a spec (``empc-gen info`` prints it)."""
+    """What the firmware's constants imply for a spec (``build --target crazyflie`` prints it)."""
 
     thrust_max_n: float
     thrust_min_n: float

@@ -136,18 +136,25 @@ def test_the_firmware_builds_with_the_app(app: Path, firmware: Path, tmp_path: P
     assert 200_000 < image.flash_bytes < 1_032_192 and 0 < image.ram_bytes < 131_072
 
 
+@pytest.fixture(scope="module")
+def sil_module(app: Path, firmware: Path, tmp_path_factory: pytest.TempPathFactory):
+    """The app and the firmware's controllers compiled for the host (one build per worker)."""
+    pytest.importorskip("rotorpy")
+    from empc_gen.sim import crazyflie_sil as sil
+
+    return sil.build_sil(app, firmware, tmp_path_factory.mktemp("sil"))
+
+
 @pytest.mark.slow
-def test_the_sil_flies_the_app_beside_the_firmware_s_mellinger(app: Path, firmware: Path,
-                                                              tmp_path: Path) -> None:
+def test_the_sil_flies_the_app_beside_the_firmware_s_mellinger(sil_module) -> None:
     """One loop of the figure-eight at 1 kHz on RotorPy's Crazyflie with the firmware's
     attitude PID: the harness is checked by the firmware's own Mellinger (it flies the same
     setpoints within 4 cm RMS, which a wrong motor map, frame or unit would not), and the
     app tracks at least as closely; both take off, land and stop their motors."""
-    pytest.importorskip("rotorpy")
     from empc_gen.sim import crazyflie_sil as sil
 
-    module = sil.build_sil(app, firmware, tmp_path)
-    eight = sil.FigureEight(loops=1, duration_s=20.0 / 3)
+    module = sil_module
+    eight = sil.FigureEight(loops=1, duration_s=20.0 / 3, hover_s=0.5, land_s=1.5)
     figures = {}
     for controller in ("mellinger", "empc"):
         log = sil.fly(module, controller, eight, duration_s=eight.end + 0.5,
@@ -183,3 +190,45 @@ def test_sim_on_the_crazyflie_needs_a_firmware(tmp_path: Path, capsys: pytest.Ca
                  "-o", str(out)]) == 2
     assert "not a Crazyflie firmware tree" in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_the_app_survives_estimator_faults_and_a_stop(sil_module) -> None:
+    """A hover at 1 m through the SIL with the app: a NaN position estimate for one step
+    (a negative status: one failure counted, the hover thrust m g sent), a jump of the
+    estimate by 1.5 m held from then on (the estimator restarts: its d stays small, no
+    windup, and the vehicle settles where the estimate says 1 m up at the origin), then a
+    stop (motors 0, the law reset: d = 0 at the next step) and a new take-off."""
+    from empc_gen.sim import crazyflie_sil as sil
+
+    module = sil_module
+    rise = sil.FigureEight()
+
+    def setpoints(t: float) -> sil.Setpoint:
+        if 7.0 <= t < 7.5:
+            return sil.Setpoint(np.zeros(3), np.zeros(3), np.zeros(3), stop=True)
+        if t < rise.takeoff_s:
+            return rise(t)
+        return sil.Setpoint(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3))
+
+    def estimate(t: float, seen: np.ndarray) -> np.ndarray:
+        seen = seen.copy()
+        if 3.0 <= t < 3.01:
+            seen[0] = np.nan           # one step's position estimate is NaN
+        if t >= 4.0:
+            seen[0] += 1.5             # the estimate jumps 1.5 m forward and stays there
+        return seen
+
+    log = sil.fly(module, "empc", setpoints, duration_s=10.0, estimate=estimate)
+    status, d, failures = log.logged[:, 0], log.logged[:, 4:7], log.logged[:, 7]
+    at = {name: int(np.searchsorted(log.t, t)) for name, t in
+          (("nan", 3.0), ("jump", 4.0), ("settled", 6.9), ("stop", 7.0), ("resume", 7.5))}
+    assert status[at["nan"]] < 0 and failures[at["nan"]] == 1 and failures[-1] == 1
+    assert np.mean(log.motors[at["nan"] + 1]) == pytest.approx(0.032 * 9.81 / 4, rel=0.15)
+    assert np.all(status[at["jump"] + 1:at["stop"]] == 0)
+    assert np.abs(d[at["settled"]]).max() < 1.0      # no windup after the jump (bound 2)
+    assert np.abs(log.position[at["settled"]] - [-1.5, 0.0, 1.0]).max() < 0.06
+    assert np.all(log.motors[at["stop"] + 1:at["resume"]] == 0.0)  # the stop: motors off
+    assert np.all(d[at["resume"]] == 0.0)     # the law was reset: its first step only records
+    assert np.abs(log.position[-1] - [-1.5, 0.0, 1.0]).max() < 0.05  # it took off again
+    assert np.abs(d[-1, :2]).max() < 0.1

@@ -8,9 +8,10 @@ builds on a host, with ``-DUNIT_TEST_MODE``), and a harness of ours
 ``powerDistributionCap``, the motors' thrusts in newtons). cffi builds it; no SWIG.
 
 The plant is RotorPy's Crazyflie (``rotorpy.vehicles.crazyflie_params``) driven per motor:
-its equations of motion and motor lag (``Multirotor._s_dot_fn``), integrated here by
-classical RK4 at the stabilizer's 1 ms (RotorPy's own ``step`` runs an adaptive RK45 per
-call, 9 ms a step; the equations are the same). The Crazyflie's world (x forward, y left,
+its equations of motion and motor lag (``Multirotor._s_dot_fn``), integrated here by the
+explicit midpoint rule at the stabilizer's 1 ms (RotorPy's own ``step`` runs an adaptive
+RK45 per call, 9 ms a step; the equations are the same; classical RK4 gives the same
+figure-eight RMS to 0.01 mm in 1.7 times the time). The Crazyflie's world (x forward, y left,
 z up) and body (FLU) are RotorPy's frames; its motors M1..M4 (front right, back right,
 back left, front left) are RotorPy's rotors r2, r3, r4, r1 (the same positions and spin
 directions). A ground at z = 0 holds the vehicle before take-off. The state the
@@ -188,7 +189,8 @@ def build_sil(app: Path, firmware: Path, work: Path) -> Any:
     ffi = FFI()
     ffi.cdef("void sil_init(int controller);\n"
              "void sil_tick(unsigned int tick, const double state[13], "
-             "const double setpoint[11], double motors[4]);")
+             "const double setpoint[11], double motors[4]);\n"
+             "void sil_logged(double values[9]);")
     module = f"_{name}_crazyflie_sil"
     sources = [str(base / s) for s in FIRMWARE_SOURCES]
     sources += [str(p) for p in sorted((copy / "src").glob("*.c"))] + [str(harness)]
@@ -215,7 +217,7 @@ def load_sil(path: Path) -> Any:
 
 
 class CrazyfliePlant:
-    """RotorPy's Crazyflie, one motor thrust each, RK4 at 1 ms, on a ground at z = 0."""
+    """RotorPy's Crazyflie, one motor thrust each, the midpoint rule at 1 ms, a ground at z = 0."""
 
     def __init__(self, position: FloatArray, *, mass_scale: float = 1.0) -> None:
         try:
@@ -239,11 +241,15 @@ class CrazyfliePlant:
         """Return the plant's state (RotorPy's keys: x, v, q (x, y, z, w), w (rad/s))."""
         return dict(self._unpack(self.s))
 
-    def step(self, motors_n: FloatArray, dt: float = TICK_S) -> None:
-        """Advance dt with the motors' commanded thrusts (M1..M4, N), held."""
+    def step(self, motors_n: FloatArray, dt: float = TICK_S,
+             state: dict[str, FloatArray] | None = None) -> None:
+        """Advance dt with the motors' commanded thrusts (M1..M4, N), held.
+
+        ``state`` is this tick's `state`, when the caller has it (saves unpacking it again).
+        """
         rotors = np.empty(4)
         rotors[list(ROTOR_OF_MOTOR)] = np.clip(motors_n, 0.0, self.thrust_max)
-        speeds = self._multirotor.get_cmd_motor_speeds(self.state(),
+        speeds = self._multirotor.get_cmd_motor_speeds(state or self.state(),
                                                        {"cmd_motor_thrusts": rotors})
         speeds = np.clip(speeds, self._multirotor.rotor_speed_min,
                          self._multirotor.rotor_speed_max)
@@ -251,12 +257,7 @@ class CrazyfliePlant:
         def f(s: FloatArray) -> FloatArray:
             return np.asarray(self._multirotor._s_dot_fn(0.0, s, speeds))
 
-        s = self.s
-        k1 = f(s)
-        k2 = f(s + 0.5 * dt * k1)
-        k3 = f(s + 0.5 * dt * k2)
-        k4 = f(s + dt * k3)
-        s = s + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        s = self.s + dt * f(self.s + 0.5 * dt * f(self.s))   # the explicit midpoint rule
         s[6:10] /= np.linalg.norm(s[6:10])
         if s[2] < 0.0:           # the ground: it holds (no bounce, no sliding)
             s[2] = 0.0
@@ -359,12 +360,17 @@ class FigureEight:
 
 @dataclass(frozen=True)
 class SilLog:
-    """A SIL flight at 100 Hz: time, position, the setpoint's position, motors' thrusts."""
+    """A SIL flight at 100 Hz: time, position, the setpoint's position, motors' thrusts.
+
+    ``logged`` is the app's log group at each row (status, ax, ay, az, dx, dy, dz,
+    failures, step_us; Crazyflie frame), NaN for the firmware's controllers.
+    """
 
     t: FloatArray
     position: FloatArray
     reference: FloatArray
     motors: FloatArray
+    logged: FloatArray
 
     def rms_error(self, start: float, end: float) -> float:
         """Return the 3-D RMS tracking error over [start, end)."""
@@ -375,8 +381,13 @@ class SilLog:
 
 def fly(module: Any, controller: str, setpoints: Callable[[float], Setpoint], *,
         duration_s: float, mass_scale: float = 1.0, position_noise_m: float = 0.0,
-        velocity_noise_mps: float = 0.0, seed: int = 0) -> SilLog:
-    """Fly one controller at 1 kHz on RotorPy's Crazyflie; log at 100 Hz."""
+        velocity_noise_mps: float = 0.0, seed: int = 0,
+        estimate: Callable[[float, FloatArray], FloatArray] | None = None) -> SilLog:
+    """Fly one controller at 1 kHz on RotorPy's Crazyflie; log at 100 Hz.
+
+    ``estimate(t, state)`` may replace the 13 values the controller sees (position,
+    velocity, quaternion, gyro): a fault of the state estimator (a jump, a NaN).
+    """
     if controller not in CONTROLLERS:
         raise EmpcError(f"unknown controller {controller!r}; one of {', '.join(CONTROLLERS)}")
     lib, ffi = module.lib, module.ffi
@@ -385,23 +396,30 @@ def fly(module: Any, controller: str, setpoints: Callable[[float], Setpoint], *,
     rng = np.random.default_rng(seed)
     state_c, setpoint_c = ffi.new("double[13]"), ffi.new("double[11]")
     motors_c = ffi.new("double[4]")
-    rows: list[tuple[float, FloatArray, FloatArray, FloatArray]] = []
+    rows: list[tuple[float, FloatArray, FloatArray, FloatArray, FloatArray]] = []
+    logged_c = ffi.new("double[9]")
     for tick in range(round(duration_s / TICK_S)):
         t = tick * TICK_S
         s = plant.state()
         sp = setpoints(t)
         noisy_p = s["x"] + rng.normal(0.0, position_noise_m, 3) if position_noise_m else s["x"]
         noisy_v = s["v"] + rng.normal(0.0, velocity_noise_mps, 3) if velocity_noise_mps else s["v"]
-        state_c[0:13] = [*noisy_p, *noisy_v, *s["q"], *np.degrees(s["w"])]
+        seen = np.array([*noisy_p, *noisy_v, *s["q"], *np.degrees(s["w"])])
+        state_c[0:13] = list(estimate(t, seen) if estimate is not None else seen)
         setpoint_c[0:11] = [*sp.position, *sp.velocity, *sp.acceleration, sp.yaw_deg,
                             1.0 if sp.stop else 0.0]
         lib.sil_tick(tick, state_c, setpoint_c, motors_c)
         motors = np.array(list(motors_c))
         if tick % 10 == 0:
-            rows.append((t, s["x"].copy(), sp.position.copy(), motors))
-        plant.step(motors)
+            if controller == "empc":
+                lib.sil_logged(logged_c)
+            logged = (np.array(list(logged_c)) if controller == "empc"
+                      else np.full(9, np.nan))
+            rows.append((t, s["x"].copy(), sp.position.copy(), motors, logged))
+        plant.step(motors, state=s)
     return SilLog(t=np.array([r[0] for r in rows]), position=np.array([r[1] for r in rows]),
-                  reference=np.array([r[2] for r in rows]), motors=np.array([r[3] for r in rows]))
+                  reference=np.array([r[2] for r in rows]), motors=np.array([r[3] for r in rows]),
+                  logged=np.array([r[4] for r in rows]))
 
 
 def write_report(logs: dict[str, SilLog], eight: FigureEight, out: Path) -> tuple[
