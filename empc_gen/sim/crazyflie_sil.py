@@ -382,11 +382,14 @@ class SilLog:
 def fly(module: Any, controller: str, setpoints: Callable[[float], Setpoint], *,
         duration_s: float, mass_scale: float = 1.0, position_noise_m: float = 0.0,
         velocity_noise_mps: float = 0.0, seed: int = 0,
-        estimate: Callable[[float, FloatArray], FloatArray] | None = None) -> SilLog:
+        estimate: Callable[[float, FloatArray], FloatArray] | None = None,
+        setpoint_hz: int = 100) -> SilLog:
     """Fly one controller at 1 kHz on RotorPy's Crazyflie; log at 100 Hz.
 
-    ``estimate(t, state)`` may replace the 13 values the controller sees (position,
-    velocity, quaternion, gyro): a fault of the state estimator (a jump, a NaN).
+    The setpoint is streamed at ``setpoint_hz`` (a divisor of 1000) and held in between,
+    as the high-level commander's stream. ``estimate(t, state)`` may replace the 13 values
+    the controller sees (position, velocity, quaternion, gyro): a fault of the state
+    estimator (a jump, a NaN).
     """
     if controller not in CONTROLLERS:
         raise EmpcError(f"unknown controller {controller!r}; one of {', '.join(CONTROLLERS)}")
@@ -398,10 +401,14 @@ def fly(module: Any, controller: str, setpoints: Callable[[float], Setpoint], *,
     motors_c = ffi.new("double[4]")
     rows: list[tuple[float, FloatArray, FloatArray, FloatArray, FloatArray]] = []
     logged_c = ffi.new("double[9]")
+    hold = round(1.0 / (setpoint_hz * TICK_S))
+    if hold < 1 or hold * setpoint_hz * TICK_S != 1.0:
+        raise EmpcError(f"setpoint_hz must divide 1000, got {setpoint_hz!r}")
     for tick in range(round(duration_s / TICK_S)):
         t = tick * TICK_S
         s = plant.state()
-        sp = setpoints(t)
+        if tick % hold == 0:
+            sp = setpoints(t)
         noisy_p = s["x"] + rng.normal(0.0, position_noise_m, 3) if position_noise_m else s["x"]
         noisy_v = s["v"] + rng.normal(0.0, velocity_noise_mps, 3) if velocity_noise_mps else s["v"]
         seen = np.array([*noisy_p, *noisy_v, *s["q"], *np.degrees(s["w"])])
