@@ -38,9 +38,7 @@ from empc_gen.sim import crazyflie_sil as sil
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "examples" / "crazyflie.toml"
-TARBALL = next((p / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz" for p in ROOT.parents
-                if (p / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz").is_file()),
-               ROOT.parent / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz")
+TARBALL = crazyflie.shared_tarball(ROOT)
 OUT = ROOT / "build" / "bench"
 MASSES = (1.0, 1.15)
 CONTROLLERS = ("empc", "mellinger", "pid")
@@ -83,7 +81,8 @@ def main() -> int:
         work = Path(tmp)
         base = crazyflie.find_firmware(work, TARBALL)
         if base is None:
-            print(f"skipped: no firmware (CRAZYFLIE_BASE, CRAZYFLIE_FIRMWARE or {TARBALL})")
+            print(f"skipped: no firmware (CRAZYFLIE_BASE, CRAZYFLIE_FIRMWARE, or "
+                  f"{crazyflie.SHARED_TARBALL} beside the checkout)")
             return 0
         built = generate(SPEC, work / "app", target="crazyflie")
         instructions = built.target.instructions

@@ -160,6 +160,19 @@ class FirmwareImage:
     log: str
 
 
+SHARED_TARBALL = Path("shared") / "crazyflie" / "crazyflie-firmware.tar.gz"
+
+
+def shared_tarball(checkout: Path) -> Path | None:
+    """Return the firmware tarball given to every developer, or None.
+
+    It is ``shared/crazyflie/`` beside the checkout, or beside one of its parents (where CI
+    checks it out).
+    """
+    return next((p / SHARED_TARBALL for p in checkout.resolve().parents
+                 if (p / SHARED_TARBALL).is_file()), None)
+
+
 def find_firmware(scratch: Path, tarball: Path | None = None) -> Path | None:
     """Return a firmware tree, or None when none is given.
 

@@ -20,11 +20,7 @@ from empc_gen.errors import SpecError
 from empc_gen.spec import parse_spec
 
 CF_TOML = REPO / "examples" / "crazyflie.toml"
-# the firmware given to every developer: ../shared/crazyflie beside the checkout (or
-# beside one of its parents, where CI checks it out)
-TARBALL = next((p / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz" for p in REPO.parents
-                if (p / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz").is_file()),
-               REPO.parent / "shared" / "crazyflie" / "crazyflie-firmware.tar.gz")
+TARBALL = crazyflie.shared_tarball(REPO)
 
 
 def cf_dict() -> dict:
@@ -115,7 +111,8 @@ def firmware(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The firmware: $CRAZYFLIE_BASE, $CRAZYFLIE_FIRMWARE, or the shared tarball unpacked."""
     base = crazyflie.find_firmware(tmp_path_factory.mktemp("fw"), TARBALL)
     if base is None:
-        pytest.skip(f"no firmware: set CRAZYFLIE_BASE or CRAZYFLIE_FIRMWARE, or provide {TARBALL}")
+        pytest.skip(f"no firmware: set CRAZYFLIE_BASE or CRAZYFLIE_FIRMWARE, or put "
+                    f"{crazyflie.SHARED_TARBALL} beside the checkout")
     return base
 
 
