@@ -24,14 +24,13 @@ Usage: python bench/crazyflie.py [--no-image]
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from run_info import run_info  # bench/run_info.py
+from run_info import run_info, save_section  # bench/run_info.py
 
 from empc_gen import crazyflie, generate
 from empc_gen.sim import crazyflie_sil as sil
@@ -88,7 +87,7 @@ def main() -> int:
         instructions = built.target.instructions
         section["step_instructions_m4f"] = instructions.step_worst if instructions else None
         module = sil.build_sil(work / "app", base, work / "sil")
-        counted = sil.glue_instructions(work / "app", base, work / "glue", glue_inputs())
+        counted = sil.glue_instructions(work / "app", base, work / "sil", glue_inputs())
         step_worst = section["step_instructions_m4f"]
         section["glue_instructions_m4f"] = {"tick": counted.tick, "step": counted.step,
                                             "glue": counted.glue,
@@ -134,11 +133,7 @@ def main() -> int:
             print(f"image: +{flash} B flash (<= 16384: {'met' if flash <= 16384 else 'MISSED'}), "
                   f"+{ram} B RAM (<= 1024: {'met' if ram <= 1024 else 'MISSED'}) over the "
                   f"firmware's out-of-tree example")
-    OUT.mkdir(parents=True, exist_ok=True)
-    results_path = OUT / "results.json"
-    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-    results["crazyflie"] = section
-    results_path.write_text(json.dumps(results, indent=1) + "\n")
+    save_section(OUT, "crazyflie", section)
     return 0
 
 

@@ -34,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from run_info import run_info  # bench/run_info.py
+from run_info import run_info, save_section  # bench/run_info.py
 
 from empc_gen import generate, theta_from
 from empc_gen.build import load
@@ -156,10 +156,7 @@ def main() -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     section = {"rows": rows, "closed_loop": loops, **info}
     (OUT / "offset_free.json").write_text(json.dumps(section, indent=1) + "\n")
-    results_path = OUT / "results.json"
-    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-    results["offset_free"] = section
-    results_path.write_text(json.dumps(results, indent=1) + "\n")
+    save_section(OUT, "offset_free", section)
     for label, *_ in CONTROLLERS:
         mine = [r for r in rows if r["controller"] == label]
         print(f"{label}: {sum(r['met'] for r in mine)} of {len(mine)} flights within target")

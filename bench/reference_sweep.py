@@ -45,7 +45,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from run_info import run_info  # bench/run_info.py
+from run_info import run_info, save_section  # bench/run_info.py
 
 from empc_gen import generate
 from empc_gen.build import load
@@ -182,10 +182,7 @@ def main() -> int:
         "quick": args.quick}}
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "reference_sweep.json").write_text(json.dumps(section, indent=1) + "\n")
-    results_path = OUT / "results.json"
-    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-    results["reference_sweep"] = section | info
-    results_path.write_text(json.dumps(results, indent=1) + "\n")
+    save_section(OUT, "reference_sweep", section | info)
     return 0
 
 

@@ -27,3 +27,14 @@ def run_info() -> dict[str, str]:
     return {"date": dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC"),
             "machine": f"{cpu_model()}, {os.cpu_count()} cores, "
                        f"{platform.system()} {platform.release()}"}
+
+
+def save_section(out: Path, key: str, section: object) -> None:
+    """Write one section of ``out/results.json``, keeping the other benchmarks' sections."""
+    import json
+
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "results.json"
+    results = json.loads(path.read_text()) if path.is_file() else {}
+    results[key] = section
+    path.write_text(json.dumps(results, indent=1) + "\n")

@@ -34,7 +34,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from run_info import run_info  # bench/run_info.py
+from run_info import run_info, save_section  # bench/run_info.py
 
 from empc_gen import generate
 from empc_gen.build import load
@@ -222,10 +222,7 @@ def main() -> int:
     section["flights"] = rows
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "three_d.json").write_text(json.dumps(section, indent=1) + "\n")
-    results_path = OUT / "results.json"
-    results = json.loads(results_path.read_text()) if results_path.is_file() else {}
-    results["three_d"] = section
-    results_path.write_text(json.dumps(results, indent=1) + "\n")
+    save_section(OUT, "three_d", section)
     return 0
 
 

@@ -79,15 +79,20 @@ def configure(app: Path, base: Path, work: Path) -> tuple[str, Path, Path]:
     """Copy the app into work/app and make the firmware's autoconf.h for a cf2 there.
 
     Returns the controller's name, the copy and the header (as the firmware's build makes
-    it: ``make cf2_defconfig``, then its ``include/generated/autoconf.h`` target).
+    it: ``make cf2_defconfig``, then its ``include/generated/autoconf.h`` target). A work
+    directory configured before is taken as it is (`build_sil` and `glue_instructions`
+    may share one).
     """
     name = next(p.name[:-len("_crazyflie.c")] for p in (app / "src").glob("*_crazyflie.c"))
     copy = work / "app"
+    autoconf = copy / "build" / "include" / "generated" / "autoconf.h"
+    if autoconf.is_file():
+        return name, copy, autoconf
     shutil.copytree(app, copy, dirs_exist_ok=True)
     _run(["make", "cf2_defconfig", f"CRAZYFLIE_BASE={base}"], copy, "make cf2_defconfig")
     _run(["make", "-C", str(base), f"KBUILD_OUTPUT={copy / 'build'}", f"OOT={copy}",
           "include/generated/autoconf.h"], copy, "the firmware's autoconf.h")
-    return name, copy, copy / "build" / "include" / "generated" / "autoconf.h"
+    return name, copy, autoconf
 
 
 def _host_flags(base: Path, autoconf: Path, src: Path) -> list[str]:
