@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import sys
 from collections.abc import Sequence
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from empc_gen.errors import EmpcError, SolverInternalError
+from empc_gen.flatness import horizontal_box
 from empc_gen.formulate import MPQP, formulate
 from empc_gen.outdir import install_directory, require_fresh_directory, staging_directory
 from empc_gen.sim.plant import PLANTS
@@ -29,8 +31,13 @@ EXIT_USER_ERROR = 2
 EXIT_INTERNAL_ERROR = 3
 
 
-def describe(spec: Spec, mpqp: MPQP, *, matrices: bool = False) -> str:
-    """Return the text `empc-gen info` prints: dimensions, weights, bounds, conditioning."""
+def describe(spec: Spec, mpqp: MPQP, *, matrices: bool = False,
+             vertical: tuple[float, float] | None = None) -> str:
+    """Return the text `empc-gen info` prints: dimensions, weights, bounds, conditioning.
+
+    With three axes, also the largest horizontal box (`empc_gen.flatness.horizontal_box`)
+    for the spec's vertical range, or for ``vertical`` (z_min, z_max; NED m/s^2) if given.
+    """
     eig = np.linalg.eigvalsh(mpqp.H)
     per_axis = mpqp.n_z // spec.n_axes
     block_diagonal = all(bool(np.all(mpqp.H[a * per_axis:(a + 1) * per_axis, b * per_axis:(
@@ -38,6 +45,7 @@ def describe(spec: Spec, mpqp: MPQP, *, matrices: bool = False) -> str:
         if a != b)
     envelope = (thrust_envelope(spec.vehicle, spec.mpc) if spec.vehicle.limits() is not None
                 else None)
+    horizontal = _horizontal_line(spec, vertical)
     shown: list[tuple[str, str]] = []
     if matrices:
         with np.printoptions(precision=6, suppress=True, linewidth=140, floatmode="maxprec"):
@@ -46,12 +54,61 @@ def describe(spec: Spec, mpqp: MPQP, *, matrices: bool = False) -> str:
     return render("info.txt.j2", spec=spec, mpqp=mpqp,
                   check_times=", ".join(f"{t:g}" for t in spec.mpc.check_times_s),
                   eig_min=eig[0], eig_max=eig[-1], condition=eig[-1] / eig[0],
-                  block_diagonal=block_diagonal, matrices=shown, envelope=envelope)
+                  block_diagonal=block_diagonal, matrices=shown, envelope=envelope,
+                  horizontal=horizontal)
+
+
+def _horizontal_line(spec: Spec, vertical: tuple[float, float] | None) -> str | None:
+    """Return the ``info`` line on the largest horizontal box, None without the limits."""
+    limits = spec.vehicle.limits()
+    if spec.n_axes != 3 or limits is None:
+        if vertical is not None:
+            raise EmpcError("--vertical needs the altitude in the law: a 3-D spec ([mpc] "
+                            "lists of 3: x, y, z) with [vehicle] thrust_min_n, thrust_max_n "
+                            "and max_tilt_rad")
+        return None
+    lo, hi = vertical if vertical is not None else (spec.mpc.accel_min[2],
+                                                    spec.mpc.accel_max[2])
+    try:
+        box = horizontal_box(spec.vehicle.mass_kg, spec.vehicle.gravity, *limits, lo, hi)
+    except EmpcError as exc:
+        if vertical is None:
+            raise
+        raise EmpcError(f"--vertical {lo:g},{hi:g}: {exc}") from None
+    return (f"largest horizontal box for z in [{lo:g}, {hi:g}] m/s^2 (NED): "
+            f"+-{_round_down(box.half_width_mps2)} m/s^2 (limited by {box.limit})")
+
+
+def _round_down(value: float, digits: int = 4) -> str:
+    """Return ``value`` > 0 to ``digits`` significant digits, never above it (safe to copy)."""
+    decimals = max(digits - 1 - math.floor(math.log10(value)), 0)
+    scale = 10.0**decimals
+    steps = math.floor(value * scale)
+    while steps > 0 and float(f"{steps / scale:.{decimals}f}") > value:
+        steps -= 1
+    return f"{steps / scale:.{decimals}f}"
+
+
+def _vertical(text: str | None) -> tuple[float, float] | None:
+    """Parse ``--vertical LO,HI`` (NED m/s^2); a malformed value is an `EmpcError`."""
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        lo, hi = (float(part) for part in parts)
+    except ValueError:
+        raise EmpcError(f"--vertical must be LO,HI: two numbers (NED m/s^2, z down), got "
+                        f"{text!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < 0.0 < hi):
+        raise EmpcError(f"--vertical must be LO,HI with LO < 0 < HI (hover inside; NED m/s^2, "
+                        f"z down), got {text!r}")
+    return lo, hi
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
+    vertical = _vertical(args.vertical)
     spec = load_spec(args.spec)
-    print(describe(spec, formulate(spec), matrices=args.matrices), end="")
+    print(describe(spec, formulate(spec), matrices=args.matrices, vertical=vertical), end="")
     return 0
 
 
@@ -242,6 +299,29 @@ def _cmd_toolchain(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from empc_gen.identify import identify_lag, read_flight_log
+
+    fit = identify_lag(read_flight_log(args.log, name=args.name), window_s=args.window_s)
+    span = "the whole log" if fit.detrend_s is None else f"{fit.detrend_s:g} s"
+    print(f"{fit.source}\n{fit.duration_s:.2f} s, median step {1e3 * fit.step_s:.2f} ms, "
+          f"windows of {fit.window_s:.2f} s, the disturbance taken constant over {span}")
+    print("axis  excitation m/s^2 | lag: tau s  R^2    | lag+delay: tau s  delay s  R^2     "
+          "RMS m/s")
+    for a in fit.axes:
+        one, two = a.lag, a.lag_delay
+        print(f"{a.axis:<5} {a.excitation_mps2:<16.3f} | " + (
+            f"{one.tau_s:<10.4f} {one.r2:<6.4f} | {two.tau_s:<16.4f} {two.delay_s:<8.4f} "
+            f"{two.r2:<7.4f} {two.rms_mps:.4f}" if one is not None and two is not None else
+            f"not excited (below {fit.min_excitation_mps2:g} m/s^2): not fitted"))
+    if all(a.lag is None for a in fit.axes):
+        print("identify: no axis excited; fly steps or a chirp on each axis and log again")
+        return 1
+    print("# accel_lag_s: the lag alone's tau; lead_s: tau + delay + half a step (the hold)")
+    print(fit.toml(), end="")
+    return 0
+
+
 def _structure_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", metavar="SPEC", help="TOML spec file")
     parser.add_argument("--no-separate", action="store_true",
@@ -266,6 +346,10 @@ def _parser() -> argparse.ArgumentParser:
                           "bounds and the conditioning of H")
     info.add_argument("spec", metavar="SPEC", help="TOML spec file")
     info.add_argument("--matrices", action="store_true", help="also print H, F, A, b, B")
+    info.add_argument("--vertical", metavar="LO,HI",
+                      help="3-D specs: the largest horizontal box for this vertical "
+                      "acceleration range (NED m/s^2, z down: -4,4 is 4 up to 4 down) instead "
+                      "of the spec's own")
     info.set_defaults(run=_cmd_info)
     solve_cmd = sub.add_parser("solve", help="solve the mpQP explicitly and print a summary")
     _structure_flags(solve_cmd)
@@ -329,7 +413,32 @@ def _parser() -> argparse.ArgumentParser:
     toolchain_cmd.add_argument("--make", action="store_true",
                                help="every target as make variables (firmware/Makefile)")
     toolchain_cmd.set_defaults(run=_cmd_toolchain)
+    identify_cmd = sub.add_parser("identify", help="fit the inner loop's lag (and a delay) "
+                                  "per axis to a flight log's commanded acceleration and "
+                                  "velocity; print [vehicle] accel_lag_s and lead_s")
+    identify_cmd.add_argument("log", metavar="LOG", help="CSV: Timestamp (ms, cfclient) or t "
+                              "(s), <name>.ax/.ay/.az, stateEstimate.vx/.vy/.vz")
+    identify_cmd.add_argument("--name", metavar="NAME", help="the controller's log group "
+                              "(default: the one group with .ax besides stateEstimate)")
+    identify_cmd.add_argument("--window-s", type=float, default=0.4, metavar="W",
+                              help="compare velocity changes over windows of W s "
+                              "(default 0.4)")
+    identify_cmd.set_defaults(run=_cmd_identify)
     return parser
+
+
+def _joined_values(argv: Sequence[str]) -> list[str]:
+    """Join ``--vertical VALUE`` into ``--vertical=VALUE``: argparse takes -3.4,3 for a flag."""
+    out: list[str] = []
+    pending = False
+    for arg in argv:
+        if pending:
+            out[-1] = f"--vertical={arg}"
+            pending = False
+        else:
+            out.append(arg)
+            pending = arg == "--vertical"
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -337,7 +446,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     0 ok, 1 a check failed, 2 user error, 3 internal solver failure or out of memory.
     """
-    args = _parser().parse_args(argv)
+    args = _parser().parse_args(_joined_values(sys.argv[1:] if argv is None else argv))
     try:
         return int(args.run(args))
     except SolverInternalError as exc:

@@ -121,3 +121,137 @@ def box_envelope(mass_kg: float, gravity: float, accel_min: tuple[float, ...],
                               thrust_max_n=float(m * np.max(np.linalg.norm(down - corners,
                                                                            axis=1))),
                               tilt_rad=float(np.max(tilt)))
+
+
+@dataclass(frozen=True)
+class HorizontalBox:
+    """The largest square horizontal box a vertical acceleration range leaves room for.
+
+    Attributes
+    ----------
+    half_width_mps2 : float
+        h: the box ``[-h, h] x [-h, h] x [z_min, z_max]`` passes the spec's checks.
+    limit : str
+        The ``[vehicle]`` field that binds: ``"thrust_max_n"`` or ``"max_tilt_rad"``.
+    """
+
+    half_width_mps2: float
+    limit: str
+
+
+def horizontal_box(mass_kg: float, gravity: float, thrust_min_n: float, thrust_max_n: float,
+                   max_tilt_rad: float, accel_z_min: float,
+                   accel_z_max: float) -> HorizontalBox:
+    """Return `largest_horizontal_box` with the ``[vehicle]`` limit that binds it.
+
+    Parameters
+    ----------
+    mass_kg, gravity, thrust_min_n, thrust_max_n, max_tilt_rad : float
+        The ``[vehicle]`` fields.
+    accel_z_min, accel_z_max : float
+        The vertical range (NED, z down: -4 is 4 m/s^2 upward).
+
+    Returns
+    -------
+    HorizontalBox
+        The half width h and the field, ``"thrust_max_n"`` or ``"max_tilt_rad"``.
+
+    Raises
+    ------
+    SpecError
+        When the vertical range alone fails a limit (see `largest_horizontal_box`).
+    """
+    from empc_gen.errors import SpecError
+
+    m, g, lo, hi = mass_kg, gravity, accel_z_min, accel_z_max
+    span = f"z in [{lo:g}, {hi:g}] m/s^2"
+    if not lo < 0.0 < hi:  # as [mpc] accel_min/accel_max; also refuses NaN
+        raise SpecError(f"[mpc] accel_min/accel_max z: zero acceleration (hover, the safe "
+                        f"command) must lie strictly inside the vertical range, got {span}")
+    if g - hi <= 0.0:
+        raise SpecError(f"[vehicle] max_tilt_rad: {span} reaches g = {g:g} m/s^2 (by "
+                        f"{hi - g:.6g} m/s^2): the thrust would have to point down, an "
+                        f"infinite tilt; lower accel_max z below g")
+    least = m * (g - hi)  # the box's point nearest g e3 is (0, 0, z_max), whatever h
+    if least < thrust_min_n:
+        raise SpecError(f"[vehicle] thrust_min_n: {span} asks for down to m (g - z_max) = "
+                        f"{least:.6g} N, {thrust_min_n - least:.6g} N below thrust_min_n = "
+                        f"{thrust_min_n!r} N, whatever the horizontal box")
+    vertical = m * (g - lo)  # the thrust at (0, 0, z_min)
+    if vertical >= thrust_max_n:
+        over = (f"{vertical - thrust_max_n:.6g} N over" if vertical > thrust_max_n
+                else "all of")
+        raise SpecError(f"[vehicle] thrust_max_n: {span} alone asks for m (g - z_min) = "
+                        f"{vertical:.6g} N, {over} thrust_max_n = {thrust_max_n!r} N: no "
+                        f"thrust is left for a horizontal acceleration")
+    a = thrust_max_n / m
+    by_thrust = float(np.sqrt((a - (g - lo)) * (a + (g - lo)) / 2.0))
+    by_tilt = float(np.tan(max_tilt_rad) * (g - hi) / np.sqrt(2.0))
+    h, limit = ((by_thrust, "thrust_max_n") if by_thrust <= by_tilt
+                else (by_tilt, "max_tilt_rad"))
+
+    def fits(half: float) -> bool:  # the validator's inequalities, as spec._vehicle has them
+        env = box_envelope(m, g, (-half, -half, lo), (half, half, hi))
+        return not (env.thrust_max_n > thrust_max_n or env.thrust_min_n < thrust_min_n
+                    or env.tilt_rad > max_tilt_rad)
+
+    for _ in range(64):  # the closed form is within a few ulp: round onto the float boundary
+        if fits(h):
+            break
+        h = float(np.nextafter(h, 0.0))
+    for _ in range(64):
+        if not fits(above := float(np.nextafter(h, np.inf))):
+            break
+        h = above
+    if not (h > 0.0 and fits(h)):
+        raise SpecError(f"[vehicle] {limit}: {span} leaves no horizontal box (h = {h!r})")
+    return HorizontalBox(half_width_mps2=h, limit=limit)
+
+
+def largest_horizontal_box(mass_kg: float, gravity: float, thrust_min_n: float,
+                           thrust_max_n: float, max_tilt_rad: float, accel_z_min: float,
+                           accel_z_max: float) -> float:
+    """Return the largest h whose box ``[-h, h]^2 x [z_min, z_max]`` the spec accepts.
+
+    The checks are the spec validator's on a 3-D box (`box_envelope`, non-strict, no
+    tolerance): thrust ``m |g e3 - u| <= thrust_max_n`` and ``>= thrust_min_n``, tilt
+    ``atan(|u_xy| / (g - u_z)) <= max_tilt_rad``, and zero strictly inside every range.
+
+    With ``u = (+-h, +-h, z)`` the largest thrust is at the corners with ``z = z_min``:
+    ``m sqrt(2 h^2 + (g - z_min)^2) <= T_max`` gives
+    ``h <= sqrt(((T_max / m)^2 - (g - z_min)^2) / 2)``. The largest tilt is at the corners
+    with ``z = z_max`` (the least upward thrust): ``atan(sqrt(2) h / (g - z_max)) <=
+    max_tilt`` gives ``h <= tan(max_tilt) (g - z_max) / sqrt(2)``. The least thrust is at
+    the box's point nearest ``g e3``, ``(0, 0, z_max)`` when ``z_max < g``:
+    ``m (g - z_max) >= T_min``, the same for every h. The answer is the smaller of the two
+    bounds, then moved by a few ulp onto the last float that `box_envelope`, evaluated as
+    the validator evaluates it, still accepts; a spec with ``accel_min x, y = -h`` and
+    ``accel_max x, y = h`` loads.
+
+    Parameters
+    ----------
+    mass_kg, gravity : float
+        m (kg) and g (m/s^2).
+    thrust_min_n, thrust_max_n : float
+        The thrust range (N).
+    max_tilt_rad : float
+        The largest tilt of the thrust from the vertical (rad, < pi / 2).
+    accel_z_min, accel_z_max : float
+        The vertical range (NED, z down: ``accel_z_min = -4`` is 4 m/s^2 upward).
+
+    Returns
+    -------
+    float
+        h (m/s^2), > 0; `horizontal_box` also says which limit binds.
+
+    Raises
+    ------
+    SpecError
+        When no h > 0 works, naming the limit the vertical range alone fails and by how
+        much: ``g - z_max <= 0`` (max_tilt_rad), ``m (g - z_max) < T_min`` (thrust_min_n),
+        ``m (g - z_min) >= T_max`` (thrust_max_n; equality leaves only h = 0, which the
+        spec refuses as zero must lie strictly inside), or zero not strictly inside
+        ``[z_min, z_max]``.
+    """
+    return horizontal_box(mass_kg, gravity, thrust_min_n, thrust_max_n, max_tilt_rad,
+                          accel_z_min, accel_z_max).half_width_mps2

@@ -207,3 +207,50 @@ def test_out_of_memory_in_build_exits_3_and_writes_nothing(
     assert "out of memory in `build`" in err and "Traceback" not in err
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []
+
+
+CRAZYFLIE_TOML = REPO / "examples" / "crazyflie.toml"
+
+
+def test_info_prints_the_largest_horizontal_box(capsys: pytest.CaptureFixture[str],
+                                                tmp_path: Path) -> None:
+    """The spec's own vertical range, then --vertical's; the printed h loads as the box."""
+    import re
+    import tomllib
+
+    from empc_gen.spec import load_spec
+
+    assert main(["info", str(CRAZYFLIE_TOML)]) == 0
+    out = capsys.readouterr().out
+    assert ("  xy box   largest horizontal box for z in [-4, 4] m/s^2 (NED): +-3.827 m/s^2 "
+            "(limited by max_tilt_rad)\n") in out
+    assert main(["info", str(CRAZYFLIE_TOML), "--vertical", "-3.4,3"]) == 0
+    line = [row for row in capsys.readouterr().out.splitlines() if "xy box" in row]
+    assert line == ["  xy box   largest horizontal box for z in [-3.4, 3] m/s^2 (NED): "
+                    "+-4.486 m/s^2 (limited by max_tilt_rad)"]
+    h = float(re.findall(r"\+-([0-9.]+)", line[0])[0])  # rounded down: it loads
+    data = tomllib.loads(CRAZYFLIE_TOML.read_text())
+    data["mpc"]["accel_min"], data["mpc"]["accel_max"] = [-h, -h, -3.4], [h, h, 3.0]
+    (tmp_path / "cf.toml").write_text(dump_toml(data))
+    assert load_spec(tmp_path / "cf.toml").mpc.accel_max == (h, h, 3.0)
+    assert main(["info", str(PAPER_TOML)]) == 0
+    assert "xy box" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("value", "words"), [
+    ("garbage", "two numbers"), ("-1", "two numbers"), ("-1,2,3", "two numbers"),
+    ("-1,nan", "LO < 0 < HI"), ("1,3", "LO < 0 < HI"),
+    ("-20,4", "thrust_max_n"), ("-1,9", "thrust_min_n")])
+def test_info_vertical_refuses_a_bad_range(capsys: pytest.CaptureFixture[str], value: str,
+                                           words: str) -> None:
+    assert main(["info", str(CRAZYFLIE_TOML), "--vertical", value]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "--vertical" in lines[0] and words in lines[0]
+
+
+def test_info_vertical_needs_a_3d_spec(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["info", str(PAPER_TOML), "--vertical=-4,4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--vertical needs the altitude in the law" in err[0]

@@ -19,7 +19,7 @@ from conftest import REPO
 LAYERS = (
     ("errors", "version", "capi", "bezier", "flatness", "templating", "outdir"),
     ("spec", "reference", "formulate", "structure", "polytope", "region", "coverage",
-     "solution", "oracle", "explicit", "verify", "estimator"),
+     "solution", "oracle", "explicit", "verify", "estimator", "identify"),
     ("tree", "layout", "fixed", "report"),
     ("emit", "toolchain", "mcu", "crazyflie", "pipeline", "build"),
     ("sim", "sweep", "cli", "__main__", "__init__"),

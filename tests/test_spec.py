@@ -297,3 +297,89 @@ def test_the_lag_and_the_ramp_refuse_what_they_do_not_go_with(
         else:
             data[table].update(fields)
     assert_refused(tmp_path, data, words)
+
+
+CRAZYFLIE = {"mass_kg": 0.032, "gravity": 9.81, "thrust_min_n": 0.06, "thrust_max_n": 0.48,
+             "max_tilt_rad": 0.75}
+
+
+def _box_limits(h: float, lo: float, hi: float) -> tuple[float, float, float]:
+    """The box's largest thrust and tilt and its least thrust, each over its limit."""
+    from empc_gen.flatness import box_envelope
+
+    v = CRAZYFLIE
+    env = box_envelope(v["mass_kg"], v["gravity"], (-h, -h, lo), (h, h, hi))
+    return (env.thrust_max_n / v["thrust_max_n"], env.tilt_rad / v["max_tilt_rad"],
+            v["thrust_min_n"] / env.thrust_min_n)
+
+
+@pytest.mark.parametrize(("lo", "hi", "limit"), [
+    (-4.0, 4.0, "max_tilt_rad"), (-3.4, 3.0, "max_tilt_rad"), (-5.0, 1.0, "thrust_max_n"),
+    (-0.5, 0.5, "max_tilt_rad"), (-5.1, 6.0, "thrust_max_n")])
+def test_largest_horizontal_box_meets_one_limit_exactly(lo: float, hi: float,
+                                                        limit: str) -> None:
+    """At h the box is within every limit and at one of them; 1e-6 wider it is beyond one."""
+    import numpy as np
+
+    from empc_gen.flatness import horizontal_box, largest_horizontal_box
+
+    h = largest_horizontal_box(**CRAZYFLIE, accel_z_min=lo, accel_z_max=hi)
+    assert horizontal_box(**CRAZYFLIE, accel_z_min=lo, accel_z_max=hi).limit == limit
+    ratios = _box_limits(h, lo, hi)
+    assert all(r <= 1.0 for r in ratios)
+    at = {"thrust_max_n": 0, "max_tilt_rad": 1}[limit]
+    assert ratios[at] == pytest.approx(1.0, rel=1e-9)
+    assert max(_box_limits(h * (1 + 1e-6), lo, hi)) > 1.0
+    # sampled independently of box_envelope: u over the box, f = g e3 - u
+    grid = [np.linspace(-h, h, 9), np.linspace(-h, h, 9), np.linspace(lo, hi, 9)]
+    u = np.stack(np.meshgrid(*grid, indexing="ij"), -1).reshape(-1, 3)
+    f = np.array([0.0, 0.0, CRAZYFLIE["gravity"]]) - u
+    thrust = CRAZYFLIE["mass_kg"] * np.linalg.norm(f, axis=1)
+    tilt = np.arctan2(np.hypot(f[:, 0], f[:, 1]), f[:, 2])
+    assert thrust.max() <= CRAZYFLIE["thrust_max_n"] * (1 + 1e-12)
+    assert thrust.min() >= CRAZYFLIE["thrust_min_n"]
+    assert tilt.max() <= CRAZYFLIE["max_tilt_rad"] * (1 + 1e-12)
+    assert max(thrust.max() / CRAZYFLIE["thrust_max_n"],
+               tilt.max() / CRAZYFLIE["max_tilt_rad"]) == pytest.approx(1.0, rel=1e-9)
+
+
+def test_largest_horizontal_box_known_answer() -> None:
+    from empc_gen.flatness import largest_horizontal_box
+
+    assert 4.48 <= largest_horizontal_box(**CRAZYFLIE, accel_z_min=-3.4,
+                                          accel_z_max=3.0) < 4.49
+
+
+def _crazyflie_with_box(tmp_path: Path, h: float) -> Path:
+    data = tomllib.loads((REPO / "examples" / "crazyflie.toml").read_text())
+    data["mpc"]["accel_min"] = [-h, -h, -4.0]
+    data["mpc"]["accel_max"] = [h, h, 4.0]
+    path = tmp_path / "crazyflie.toml"
+    path.write_text(dump_toml(data))
+    return path
+
+
+def test_largest_horizontal_box_is_what_load_spec_accepts(tmp_path: Path) -> None:
+    from empc_gen.flatness import largest_horizontal_box
+
+    vehicle = tomllib.loads((REPO / "examples" / "crazyflie.toml").read_text())["vehicle"]
+    assert {k: vehicle[k] for k in CRAZYFLIE} == CRAZYFLIE
+    h = largest_horizontal_box(**CRAZYFLIE, accel_z_min=-4.0, accel_z_max=4.0)
+    for scale in (1.0, 1 - 1e-9):
+        assert load_spec(_crazyflie_with_box(tmp_path, h * scale)).mpc.accel_max[0] == h * scale
+    with pytest.raises(SpecError, match=r"\[vehicle\] max_tilt_rad: the acceleration box"):
+        load_spec(_crazyflie_with_box(tmp_path, h * (1 + 1e-6)))
+
+
+@pytest.mark.parametrize(("lo", "hi", "message"), [
+    (-20.0, 4.0, r"\[vehicle\] thrust_max_n: z in \[-20, 4\] .* 0\.47392 N over"),
+    (-1.0, 9.0, r"\[vehicle\] thrust_min_n: z in \[-1, 9\] .* 0\.03408 N below"),
+    (-1.0, 10.0, r"\[vehicle\] max_tilt_rad: z in \[-1, 10\] .* \(by 0\.19 m/s\^2"),
+    (1.0, 3.0, r"zero acceleration .* strictly inside"),
+])
+def test_largest_horizontal_box_refuses_an_infeasible_vertical_range(
+        lo: float, hi: float, message: str) -> None:
+    from empc_gen.flatness import largest_horizontal_box
+
+    with pytest.raises(SpecError, match=message):
+        largest_horizontal_box(**CRAZYFLIE, accel_z_min=lo, accel_z_max=hi)
