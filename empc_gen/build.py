@@ -59,6 +59,7 @@ class Command:
     pitch: float
     thrust: float
     quaternion: FloatArray | None = None  # 3-D builds: (w, x, y, z), world NED to body FRD
+    body_rate: FloatArray | None = None   # [codegen] body_rates: (p, q, r), rad/s, body FRD
 
 
 @dataclass(frozen=True)
@@ -184,8 +185,11 @@ class Controller:
                                for f in ("roll", "pitch", "thrust"))
         quaternion = (self.from_c(command.quaternion, "quaternion") if self.n_axes == 3
                       else None)
+        fields = {name for name, _ in self._ffi.typeof(command[0]).fields}
+        body_rate = (np.array(list(command.body_rate), dtype=float) if "body_rate" in fields
+                     else None)
         return Command(status=int(status), accel=accel, roll=float(roll), pitch=float(pitch),
-                       thrust=float(thrust), quaternion=quaternion)
+                       thrust=float(thrust), quaternion=quaternion, body_rate=body_rate)
 
 
 def load(directory: str | Path, *, extra_cflags: list[str] | None = None,

@@ -167,6 +167,7 @@ def render(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None = None)
         "theta_box": c_real(box, real) if box is not None else None,
         "mass": c_real(spec.vehicle.mass_kg, real), "gravity": c_real(spec.vehicle.gravity, real),
         "velocity_gain": c_real(spec.mpc.horizon_s / spec.mpc.degree, real),
+        "rate_c_real": c_real(spec.codegen.rate_hz, real),
         **({"l1_c": c_real(observer.velocity_gain, real),
             "l2_c": c_real(observer.disturbance_gain, real)} if observer else {}),
         "dt_c": c_real(estimator.step_s(spec), real),
@@ -308,6 +309,8 @@ def spec_hash(spec: Spec) -> str:
     if fields["disturbance"] is not None and fields["disturbance"]["model"] == \
             DisturbanceModel.CONSTANT:
         del fields["disturbance"]["model"]  # likewise
+    if not fields["codegen"]["body_rates"]:
+        del fields["codegen"]["body_rates"]  # likewise
     text = json.dumps(fields, sort_keys=True, default=str, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -347,6 +350,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "block_out": [[str(int(v)) for v in b.out_index] for b in tree.blocks],
         "block_map": [str(v) for v in lay.block_map],
         "move": tree.move.start, "ref_degree": spec.mpc.reference_degree,
+        "body_rates": spec.codegen.body_rates,
         "status": STATUS_CODES, "spec_hash": spec_hash(spec),
         "horizon_s": f"{spec.mpc.horizon_s:g}", **_constants(spec),
     }

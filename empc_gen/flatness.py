@@ -82,6 +82,32 @@ def attitude_3d(accel: FloatArray, yaw: float, mass: float, gravity: float) -> t
     return float(np.arcsin(sr)), float(np.arctan(fx / up)), thrust, q
 
 
+def body_rates(accel: FloatArray, jerk: FloatArray, yaw: float, gravity: float) -> FloatArray:
+    """Return the body rates (p, q, r), rad/s, FRD, that turn eq. 5's attitude along u' = jerk.
+
+    The derivative of eq. 5 with the yaw held (docs/body_rates.md): in the yawed frame
+    ``e = (ux c + uy s, -ux s + uy c)``, ``up = g - uz``, ``h^2 = ex^2 + up^2`` and
+    ``f^2 = h^2 + ey^2``; pitch ``= atan(-ex / up)`` and roll ``= asin(ey / f)`` turn at
+    ``pitch' = -(ex' up + ex jz) / h^2`` and ``roll' = (ey' h^2 - ey (ex ex' - up jz)) /
+    (f^2 h)``, and with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` the body rates are ``(roll',
+    pitch' cos(roll), -pitch' sin(roll))``. 2-D commands (ux, uy) take uz = jz = 0.
+    """
+    a = np.zeros(3)
+    j = np.zeros(3)
+    a[:len(accel)] = accel
+    j[:len(jerk)] = jerk
+    s, c = float(np.sin(yaw)), float(np.cos(yaw))
+    ex, ey = a[0] * c + a[1] * s, -a[0] * s + a[1] * c
+    dex, dey = j[0] * c + j[1] * s, -j[0] * s + j[1] * c
+    up = gravity - a[2]
+    h2 = ex * ex + up * up
+    f2 = h2 + ey * ey
+    h, f = float(np.sqrt(h2)), float(np.sqrt(f2))
+    pitch_rate = -(dex * up + ex * j[2]) / h2
+    roll_rate = (dey * h2 - ey * (ex * dex - up * j[2])) / (f2 * h)
+    return np.array([roll_rate, pitch_rate * h / f, -pitch_rate * ey / f])
+
+
 @dataclass(frozen=True)
 class ThrustEnvelope:
     """The thrust and tilt that the commands of a 3-D acceleration box can ask for.

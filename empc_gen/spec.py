@@ -257,6 +257,10 @@ class Codegen:
         How many ticks old the measurement ``<name>_step`` receives is (0..10): the step
         predicts it forward over that delay with the commands it sent since (and the
         disturbance estimate), and forms theta at the prediction.
+    body_rates : bool
+        Whether ``<name>_command_t`` carries the body rates at which the commanded attitude
+        turns (the derivative of eq. 5 along the command's rate over the last step;
+        docs/body_rates.md): a feed-forward for an attitude-rate loop. Float builds.
     """
 
     real: RealType
@@ -265,6 +269,7 @@ class Codegen:
     max_flash_bytes: int | None = None
     max_instructions: int | None = None
     measurement_delay_ticks: int = 0
+    body_rates: bool = False
 
 
 DEFAULT_MAX_REGIONS = 20_000
@@ -593,10 +598,17 @@ def _codegen(ct: _Table) -> Codegen:
                         maximum=MAX_DELAY_TICKS, why_max="the step keeps one command per tick "
                         "of delay in its state")
              if "measurement_delay_ticks" in ct.data else 0)
+    body_rates = ct.raw("body_rates") if "body_rates" in ct.data else False
+    if not isinstance(body_rates, bool):
+        raise ct.fail("body_rates", f"expected true or false, got {body_rates!r}")
+    if body_rates and real == RealType.FIXED:
+        raise ct.fail("body_rates", "not available with real = \"fixed\" (no derived error "
+                      "bound for the derivative of eq. 5 yet); use float32 or float64")
     codegen = Codegen(real=RealType(real),
                       rate_hz=ct.number("rate_hz", positive=True, maximum=10_000.0,
                                         why="an outer loop, not a motor loop"),
-                      outputs=Outputs(outputs), measurement_delay_ticks=delay, **budgets)
+                      outputs=Outputs(outputs), measurement_delay_ticks=delay,
+                      body_rates=body_rates, **budgets)
     ct.finish()
     return codegen
 

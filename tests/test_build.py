@@ -151,6 +151,52 @@ def test_bad_input_gets_a_status_and_a_safe_output(compiled) -> None:
     assert status == -2 and np.all(z == 0)
 
 
+@pytest.mark.parametrize(("three_d", "real"), [case(True, "float64", fast=True),
+                                                case(False, "float32", fast=False)])
+def test_body_rates_are_flatness_of_the_commands_change(tmp_path: Path, three_d: bool,
+                                                        real: str) -> None:
+    """``[codegen] body_rates``: the compiled step's body rates against the Python twin
+    (`flatness.body_rates`) of its own command and that command's change over the step,
+    along consecutive steps of a moving vehicle; 0 at the first step after init (nothing
+    to differ from) and in the hover command of a failed step."""
+    from empc_gen.flatness import body_rates
+
+    codegen = {"real": real, "body_rates": True}
+    spec = spec_3d(codegen=codegen) if three_d else variant(codegen=codegen)
+    _, _, out = make(tmp_path, spec)
+    ctl = load(out)
+    rng = np.random.default_rng(8)
+    n_axes, g, rate = spec.n_axes, spec.vehicle.gravity, spec.codegen.rate_hz
+    tol = 2e-3 if real == "float32" else 1e-9
+    moving = 0
+    for _ in range(20):
+        ctl.init()
+        position, velocity = rng.uniform(-5, 5, n_axes), rng.uniform(-3, 3, n_axes)
+        yaw = rng.uniform(-np.pi, np.pi)
+        target = position + rng.normal(scale=3.0, size=n_axes)
+        previous = None
+        for _ in range(15):
+            reference = np.repeat(target[:, None], spec.mpc.reference_degree + 1, axis=1)
+            command = ctl.step(position, velocity, yaw, reference)
+            assert command.status == 0 and command.body_rate is not None
+            if previous is None:
+                assert np.all(command.body_rate == 0.0)
+            else:
+                jerk = (command.accel - previous) * rate
+                expected = body_rates(command.accel, jerk, yaw, g)
+                scale = max(1.0, float(np.abs(expected).max()))
+                assert np.allclose(command.body_rate, expected, atol=tol * scale, rtol=0), (
+                    command.body_rate, expected)
+                moving += bool(np.abs(expected).max() > 0.1)
+            previous = command.accel.copy()
+            velocity = velocity + command.accel / rate
+            position = position + velocity / rate
+    assert moving > 50
+    bad = ctl.step(np.zeros(n_axes), np.r_[np.nan, np.zeros(n_axes - 1)], 0.1,
+                   np.zeros(n_axes * (spec.mpc.reference_degree + 1)))
+    assert bad.status == -1 and bad.body_rate is not None and np.all(bad.body_rate == 0.0)
+
+
 def test_first_move_build(tmp_path: Path) -> None:
     full_spec = variant()
     move_spec = variant(codegen={"outputs": "first_move"}, name="move")

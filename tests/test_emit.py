@@ -187,3 +187,23 @@ def test_worst_case_multiply_adds_are_what_the_c_does_on_its_longest_walks(
     rng = np.random.default_rng(3)
     for theta in realistic_thetas(spec, solved(spec).mpqp, 200, rng):
         assert multiplies(theta) <= macs["solve"]
+
+
+def test_body_rates_left_false_change_no_byte_and_true_adds_the_field() -> None:
+    """``[codegen] body_rates = false`` renders the same files as a spec without the field
+    (the spec hash too); ``true`` adds ``body_rate[3]`` to the command and its computation
+    to the step, and changes the hash."""
+    plain, off, on = (variant(), variant(codegen={"body_rates": False}),
+                      variant(codegen={"body_rates": True}))
+    tree = build_tree(solved(plain), plain)
+    files = {name: render_files(tree, spec) for name, spec in
+             (("plain", plain), ("off", off), ("on", on))}
+    assert files["off"] == files["plain"]
+    header, source = files["on"]["empc.h"].decode(), files["on"]["empc.c"].decode()
+    assert "body_rate[3];" in header and "body_rate" not in files["plain"]["empc.h"].decode()
+    assert "command->body_rate[2] =" in source
+    assert "body_rate" not in files["plain"]["empc.c"].decode()
+    assert "RATE_REAL" in source and "RATE_REAL" not in files["plain"]["empc.c"].decode()
+    hashes = {name: re.findall(r'SPEC_HASH "([0-9a-f]+)"', f["empc.h"].decode())[0]
+              for name, f in files.items()}
+    assert hashes["off"] == hashes["plain"] != hashes["on"]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from empc_gen.flatness import attitude as flatness
-from empc_gen.flatness import attitude_3d, half_angle, level_quaternion
+from empc_gen.flatness import attitude_3d, body_rates, half_angle, level_quaternion
 from empc_gen.sim.quadrotor import E3, rotation
 
 
@@ -48,3 +48,46 @@ def test_half_angles_hold_near_zero_and_pi() -> None:
     q = level_quaternion(float("nan"))
     assert q.tolist() == [1.0, 0.0, 0.0, 0.0]
     assert np.allclose(level_quaternion(0.5), [np.cos(0.25), 0, 0, np.sin(0.25)])
+
+
+def _rotation_rates(accel: np.ndarray, jerk: np.ndarray, yaw: float, h: float) -> np.ndarray:
+    """Body rates (FRD) by central differences of eq. 5's rotation along u(t) = accel + jerk t:
+    the skew part of R(0)^T (R(h) - R(-h)) / 2h."""
+    def rotation_at(t: float) -> np.ndarray:
+        u = accel + jerk * t
+        if u.size == 3:
+            roll, pitch, _, _ = attitude_3d(u, yaw, 1.0, 9.81)
+        else:
+            roll, pitch, _ = flatness(u, yaw, 1.0, 9.81)
+        return rotation(roll, pitch, yaw)
+
+    omega = rotation_at(0.0).T @ (rotation_at(h) - rotation_at(-h)) / (2 * h)
+    return np.array([omega[2, 1], omega[0, 2], omega[1, 0]])
+
+
+def test_body_rates_are_the_derivative_of_eq_5() -> None:
+    """The closed form (docs/body_rates.md) against finite differences of eq. 5's rotation,
+    along planned motions: the acceleration and jerk of random degree-4 Bezier plans over a
+    1.5 s horizon, sampled along it, in 3-D and 2-D, at random yaws, up to 45 degrees of tilt."""
+    from empc_gen import bezier
+
+    rng = np.random.default_rng(5)
+    horizon, degree = 1.5, 4
+    checked = 0
+    for n_axes in (3, 2):
+        for _ in range(60):
+            to_monomial = rng.normal(scale=1.5, size=(n_axes, degree + 1)) @ bezier.weight_matrix(
+                degree).T
+            yaw = rng.uniform(-np.pi, np.pi)
+            for t in np.linspace(0.0, horizon, 5):
+                accel, jerk = (to_monomial @ bezier.monomial_row(t, horizon, degree, r)
+                               for r in (2, 3))
+                if n_axes == 3 and (accel[2] > 0.7 * 9.81
+                                    or np.hypot(*accel[:2]) > 9.81 - accel[2]):
+                    continue  # beyond 45 degrees or near free fall
+                expected = _rotation_rates(accel, jerk, yaw, 1e-5)
+                got = body_rates(accel, jerk, yaw, 9.81)
+                assert np.allclose(got, expected, rtol=1e-6, atol=1e-8), (accel, jerk, yaw)
+                checked += 1
+    assert checked > 400
+    assert np.allclose(body_rates(np.array([1.0, 2.0, 0.5]), np.zeros(3), 0.3, 9.81), 0.0)

@@ -83,6 +83,34 @@ def test_short_flight_with_a_float64_controller(tmp_path: Path) -> None:
     assert log.array("t")[-1] == 4.0
 
 
+@pytest.mark.parametrize("real", ["float32", "float64"])
+def test_body_rates_agree_with_flatness_every_tick(tmp_path: Path, real: str) -> None:
+    """A 6 s flight of the paper's scenario with ``[codegen] body_rates``: every tick the C's
+    body rates against `flatness.body_rates` of its command's change (`LawCheck` raises past
+    its tolerance), and against the attitude the C commands: p is the roll's change over a
+    step and q the pitch's times cos(roll), within 2 % where it moves and the measured yaw
+    does not (the rates hold the yaw; the take-off's yaw transient turns the attitude too)."""
+    data = copy.deepcopy(paper_dict())
+    data["codegen"].update({"real": real, "body_rates": True})
+    spec, scenario = parse_spec(data), parse_scenario(data)
+    tree = build_tree(solved(spec), spec)
+    controller = load(write_directory(render_files(tree, spec), tmp_path / "c"))
+    log = fly(spec, scenario, controller, tree, duration_s=6.0)
+    assert log.array("t")[-1] == 6.0
+    assert log.array("c_python_body_rate_diff").max() <= (1e-9 if real == "float64" else 1e-3)
+    rate = spec.codegen.rate_hz
+    roll_change = np.diff(log.array("roll_cmd")) * rate        # backward differences
+    pitch_change = np.diff(log.array("pitch_cmd")) * rate
+    p, q = log.array("p_cmd")[1:], log.array("q_cmd")[1:]
+    q_expected = pitch_change * np.cos(log.array("roll_cmd")[1:])
+    yaw_still = np.abs(np.diff(log.array("yaw"))) * rate < 0.01   # the rates hold the yaw
+    moving = (np.abs(roll_change) + np.abs(pitch_change) > 0.05) & yaw_still
+    assert moving.sum() > 20                                    # the attitude moves
+    scale = np.abs(p[moving]).max() + np.abs(q[moving]).max()
+    assert np.abs(p - roll_change)[moving].max() < 0.02 * scale
+    assert np.abs(q - q_expected)[moving].max() < 0.02 * scale
+
+
 @pytest.mark.slow
 def test_fixed_point_flight_matches_the_float32_one(paper_flight, tmp_path: Path) -> None:
     """The paper's flight with the integer controller (first move, as the M0+ firmware)."""

@@ -19,7 +19,7 @@ from empc_gen.cli import main
 from empc_gen.emit import render_files
 from empc_gen.errors import SpecError, TreeError
 from empc_gen.outdir import write_directory
-from empc_gen.spec import parse_spec
+from empc_gen.spec import Spec, parse_spec
 from empc_gen.tree import build_tree, dumps, loads
 
 VALUES = st.one_of(
@@ -215,7 +215,24 @@ STATEFUL = {"paper": ("paper", {}), "offset_free-delay1": ("paper_offset_free",
                                                          {"measurement_delay_ticks": 1}),
             "helix": ("helix", {}), "helix-float64-delay2": ("helix", {
                 "real": "float64", "measurement_delay_ticks": 2}),
-            "helix-fixed-delay1": ("helix", {"real": "fixed", "measurement_delay_ticks": 1})}
+            "helix-fixed-delay1": ("helix", {"real": "fixed", "measurement_delay_ticks": 1}),
+            "helix-body-rates": ("helix", {"body_rates": True}),
+            "paper-float64-body-rates": ("paper", {"real": "float64", "body_rates": True})}
+
+
+def _rate_bound(spec: Spec) -> list[str]:
+    """The fuzzer's bound on the body rates (rad/s), when the build has them.
+
+    The command's change over a step is at most the box's diagonal, so |j| <= diag rate_hz;
+    eq. 5's derivative (docs/body_rates.md) has |pitch'| <= |j| / h and |roll'| <= 2 |j| / h,
+    h >= g - accel_max_z (2-D: g); |p|, |q|, |r| are at most the larger, 2 |j| / h.
+    """
+    if not spec.codegen.body_rates:
+        return []
+    lo, hi = np.array(spec.mpc.accel_min), np.array(spec.mpc.accel_max)
+    jerk = float(np.linalg.norm(hi - lo)) * spec.codegen.rate_hz
+    up = spec.vehicle.gravity - (hi[2] if spec.n_axes == 3 else 0.0)
+    return [f"-DCTL_RATE_BOUND={float(1.001 * 2.0 * jerk / up)!r}"]
 
 
 @pytest.mark.slow
@@ -238,8 +255,8 @@ def test_libfuzzer_drives_the_stateful_step_and_the_window(tmp_path: Path, build
     spec = parse_spec(data, source=build)
     out = write_directory(render_files(build_tree(solved(spec), spec), spec), tmp_path / "c")
     if codegen.get("real") != "fixed":
-        run_fuzzer(tmp_path, out, "fuzz_stateful.c", ["-DCTL_UPPER=EMPC"], runs=40000,
-                   max_len=4096, seed=2)
+        run_fuzzer(tmp_path, out, "fuzz_stateful.c", ["-DCTL_UPPER=EMPC", *_rate_bound(spec)],
+                   runs=40000, max_len=4096, seed=2)
         return
     accel = max(abs(v) for v in (*spec.mpc.accel_min, *spec.mpc.accel_max))
     for width in ([], ["-DEMPC_WIDE=0"]):

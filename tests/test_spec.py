@@ -283,8 +283,11 @@ def test_thrust_envelope_against_a_dense_sample_of_the_box() -> None:
      ["[vehicle] accel_lag_s", "fixed"]),
     ({"vehicle": {"accel_lag_s": [0.05, 0.05], "lead_s": [0.1, 0.7]}},
      ["[vehicle] lead_s", "axis y", "0.7"]),
+    ({"codegen": {"body_rates": True, "real": "fixed"}},
+     ["[codegen] body_rates", "fixed", "float32"]),
+    ({"codegen": {"body_rates": "yes"}}, ["[codegen] body_rates", "true or false", "'yes'"]),
 ], ids=["lag-without-disturbance", "lag-with-delay", "ramp-with-delay", "ramp-fixed",
-        "lag-fixed", "lead-too-long"])
+        "lag-fixed", "lead-too-long", "body-rates-fixed", "body-rates-not-bool"])
 def test_the_lag_and_the_ramp_refuse_what_they_do_not_go_with(
         tmp_path: Path, changes: dict[str, Any], words: list[str]) -> None:
     """One line naming the field and what it conflicts with."""

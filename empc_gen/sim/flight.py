@@ -35,6 +35,8 @@ INNER_RATE_HZ = 500.0
 # With [disturbance]: the C's estimate, and how far the Python twin's (float64) is from it.
 ESTIMATE_COLUMNS = ("dx_est", "dy_est", "d_twin_diff")
 ESTIMATE_COLUMNS_3D = ("dx_est", "dy_est", "dz_est", "d_twin_diff")
+# [codegen] body_rates: the command's body rates (rad/s, FRD) and |C - Python| of them
+BODY_RATE_COLUMNS = ("p_cmd", "q_cmd", "r_cmd", "c_python_body_rate_diff")
 COLUMNS_2D = ("t", "x", "y", "z", "vx", "vy", "ref_x", "ref_y", "ref_vx", "ref_vy", "ax_cmd",
               "ay_cmd", "roll_cmd", "pitch_cmd", "roll", "pitch", "yaw", "thrust_cmd", "status",
               "c_python_accel_diff")
@@ -108,7 +110,8 @@ def fly(spec: Spec, scenario: Scenario, controller: StepController, tree: Search
     ticks = round((duration_s or scenario.duration_s) * rate) + 1
     estimating = spec.disturbance is not None
     log = FlightLog(columns=(COLUMNS_3D if three_d else COLUMNS_2D) + (
-        (ESTIMATE_COLUMNS_3D if three_d else ESTIMATE_COLUMNS) if estimating else ()))
+        (ESTIMATE_COLUMNS_3D if three_d else ESTIMATE_COLUMNS) if estimating else ()) + (
+        BODY_RATE_COLUMNS if spec.codegen.body_rates else ()))
     controller.init()
     law.reset()
     for tick in range(ticks):
@@ -135,6 +138,8 @@ def fly(spec: Spec, scenario: Scenario, controller: StepController, tree: Search
                    command.thrust, command.status, agreement.accel_diff]
         if estimating and after.disturbance is not None:
             row += [*after.disturbance, agreement.disturbance_diff]
+        if command.body_rate is not None:
+            row += [*command.body_rate, agreement.body_rate_diff]
         log.rows.append(row)
         if tick == ticks - 1:
             break

@@ -6,7 +6,9 @@ command history) and stops the flight where the two disagree beyond what the C's
 arithmetic can explain: the float rounding bound of the law
 (`SearchTree.rounding_bound`), or a fixed-point build's derived bound. It also runs the
 step's own Python twin (`empc_gen.estimator.StepLogic`, its estimate in float64), whose
-estimate the log compares with the controller's.
+estimate the log compares with the controller's. With ``[codegen] body_rates`` the
+command's body rates are checked against `empc_gen.flatness.body_rates` of the command
+the C sent and its change since the last one (docs/body_rates.md).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from empc_gen.estimator import (
     theta_disturbance,
     update,
 )
+from empc_gen.flatness import body_rates
 from empc_gen.sim.controller import StepController
 from empc_gen.sim.sensors import Measurement
 from empc_gen.spec import Spec
@@ -39,11 +42,14 @@ class Agreement:
     """One tick's comparison of the controller with the Python law and step.
 
     ``accel_diff``: |a_C - a_Python| (m/s^2; 0 where a status is not OK);
-    ``disturbance_diff``: the largest |d_C - d_twin| (None without ``[disturbance]``).
+    ``disturbance_diff``: the largest |d_C - d_twin| (None without ``[disturbance]``);
+    ``body_rate_diff``: the largest |omega_C - omega_Python| (rad/s; None without
+    ``[codegen] body_rates``).
     """
 
     accel_diff: float
     disturbance_diff: float | None
+    body_rate_diff: float | None = None
 
 
 class LawCheck:
@@ -128,7 +134,25 @@ class LawCheck:
         twin_d = self.twin.state.disturbance
         return Agreement(accel_diff=diff, disturbance_diff=(
             float(np.abs(after.disturbance - twin_d).max())
-            if after.disturbance is not None else None))
+            if after.disturbance is not None else None),
+            body_rate_diff=self._body_rates(t, before, measured, command))
+
+    def _body_rates(self, t: float, before: State, measured: Measurement,
+                    command: Command) -> float | None:
+        """Compare the command's body rates with flatness of its change; raise on a mismatch."""
+        if command.body_rate is None:
+            return None
+        expected = np.zeros(3)
+        if command.status == STATUS_OK and before.primed:
+            jerk = (command.accel - before.command) * self.spec.codegen.rate_hz
+            expected = body_rates(command.accel, jerk, measured.yaw, self.spec.vehicle.gravity)
+        diff = float(np.abs(command.body_rate - expected).max())
+        # float32: the command's rounding over one step's change, times rate_hz
+        tol = 1e-9 if self.unit <= 2.0**-53 else 1e-4 + 1e-3 * float(np.abs(expected).max())
+        if diff > tol:
+            raise SimulationError(f"t = {t:.2f} s: C and Python body rates differ by "
+                                  f"{diff:.3g} rad/s (> {tol:.3g})")
+        return diff
 
     def _tolerance(self, theta: FloatArray) -> float:
         if self.agreement_tol is not None:

@@ -139,8 +139,9 @@ def _check(tree: SearchTree, bad: Any) -> None:
     n = tree.n_theta
     if (tree.theta_lb.shape != (n,) or tree.theta_ub.shape != (n,) or tree.D.ndim != 2
             or tree.D.shape != (len(tree.d), n) or tree.d.ndim != 1
-            or tree.accel_lo.shape != (2,) or tree.accel_hi.shape != (2,)
-            or tree.n_out != (tree.n_z + 2 if tree.outputs == "full" else 2)):
+            or tree.accel_lo.shape != (tree.n_axes,) or tree.accel_hi.shape != (tree.n_axes,)
+            or tree.n_out != (tree.n_z + tree.n_axes if tree.outputs == "full"
+                              else tree.n_axes)):
         raise bad("inconsistent dimensions")
     for i, t in enumerate(tree.tables):
         n_nodes = len(t.node_plane)

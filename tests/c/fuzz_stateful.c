@@ -7,7 +7,9 @@
  * values (NaN, +-Inf, subnormal, huge) for some of them, an init mid-flight, a jump of the
  * measurement far out of the domain. Every step's status must be a documented code, the
  * command finite and within the acceleration bounds, the thrust positive, in 3-D within the
- * spec's thrust range with a unit quaternion, and on failure the hover command.
+ * spec's thrust range with a unit quaternion, and on failure the hover command. With
+ * -DCTL_RATE_BOUND (a build with [codegen] body_rates): the body rates finite, each within
+ * that bound (rad/s), and 0 on failure and on the first step after init or a failure.
  *
  * Odd: the reference window (floating-point builds; fixed point has none: a flight). Up to
  * 4 segments with any degree byte, any duration and any points, then any t: the status must
@@ -64,9 +66,19 @@ static double take(const uint8_t *data, size_t size, size_t *at)
     return x;
 }
 
-static void check_command(const COMMAND *cmd, int status)
+static void check_command(const COMMAND *cmd, int status, int primed)
 {
     int i;
+#ifdef CTL_RATE_BOUND
+    for (i = 0; i < 3; ++i) {
+        const double rate = (double)cmd->body_rate[i];
+        if (!isfinite(rate) || fabs(rate) > CTL_RATE_BOUND || ((status != 0 || !primed) && rate != 0)) {
+            abort();
+        }
+    }
+#else
+    (void)primed;
+#endif
     if (status != MACRO(_OK) && status != MACRO(_ERR_NONFINITE) && status != MACRO(_ERR_DOMAIN)) {
         abort();
     }
@@ -128,7 +140,11 @@ static void flight(const uint8_t *data, size_t size)
         for (i = 0; i < N_REF; ++i) {                /* the reference near the vehicle */
             ref[i] = IN_THETA(in[i / (N_REF / N_AXES)] + in[PER_TICK - 1] * (i % 3));
         }
-        check_command(&cmd, FN(step)(&state, pos, vel, IN_API(in[2 * N_AXES]), ref, &cmd));
+        {
+            const int primed = state.primed;  /* a step has something to differ from */
+            const int status = FN(step)(&state, pos, vel, IN_API(in[2 * N_AXES]), ref, &cmd);
+            check_command(&cmd, status, primed);
+        }
     }
 }
 
