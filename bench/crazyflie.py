@@ -1,12 +1,17 @@
 """The Crazyflie target: the app against the firmware's own controllers, side by side.
 
 * Flights (`empc_gen.sim.crazyflie_sil`: the app's glue and controller with the firmware's
-  attitude PID, its PID and Mellinger controllers and power distribution compiled on the
-  host, RotorPy's Crazyflie driven per motor at 1 kHz): take off to 1 m, a figure-eight of
-  1.5 m x 0.75 m, three loops in 20 s (1.0 m/s at its fastest), land; the setpoints as the
-  high-level commander streams them (position, velocity, acceleration), 1 mm / 5 mm/s
-  noise on the state. Each controller nominal and with the plant's mass +15 % (a battery
-  swap; the spec unchanged). RMS 3-D error over the figure-eight.
+  attitude PID, its PID, Mellinger, Brescianini and Lee controllers, its planner and power
+  distribution compiled on the host, RotorPy's Crazyflie driven per motor at 1 kHz): take
+  off to 1 m, a figure-eight of 1.5 m x 0.75 m, land, streamed by the firmware's planner
+  as the high-level commander streams it (position, velocity, acceleration, jerk, yaw and
+  the attitude rate of the plan's omega, at 100 Hz). The sweep: one loop in 5 s (ramped
+  over 1 s), three to six loops in 20 s (ramped over 2 s); each nominal and with the
+  plant's mass +15 % (a battery swap; the spec unchanged); 1 mm / 5 mm/s noise on the
+  state. RMS 3-D error over the figure-eight, and a plot of it against the eight's peak
+  speed (build/bench/crazyflie_speed.png, copied to docs/img/).
+* The inner loop's lag identified (`empc_gen.identify`) from the app's own flights in
+  the SIL, as `empc-gen identify` does on a flight log: position steps, and the eight.
 * Cortex-M4F: the glue's position tick with the step, and the step alone on the same
   arguments (`sil.glue_instructions`, emulated; the firmware's attitude PID stubbed out):
   the glue's share, added to the step's worst case.
@@ -30,37 +35,100 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from report import CRAZYFLIE_PROSE, wrap  # bench/report.py
+from report import crazyflie as markdown
 from run_info import run_info, save_section  # bench/run_info.py
 
 from empc_gen import crazyflie, generate
+from empc_gen.identify import identify_lag, read_flight_log, write_flight_log
 from empc_gen.sim import crazyflie_sil as sil
+from empc_gen.sim.crazyflie_plan import FigureEight, PositionSteps
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "examples" / "crazyflie.toml"
 TARBALL = crazyflie.shared_tarball(ROOT)
 OUT = ROOT / "build" / "bench"
+PLOT = "crazyflie_speed.png"
+DOC = ROOT / "docs" / "crazyflie.md"
+BEGIN, END = "<!-- bench/crazyflie.py: begin -->", "<!-- bench/crazyflie.py: end -->"
 MASSES = (1.0, 1.15)
-CONTROLLERS = ("empc", "mellinger", "pid")
+CONTROLLERS = ("empc", "mellinger", "brescianini", "lee", "pid")
+EIGHTS = (FigureEight(loops=1, duration_s=5.0, ramp_s=1.0),
+          *(FigureEight(loops=n) for n in (3, 4, 5, 6)))
+# the issue's targets (mm): (loops, mass) -> the app's RMS at most
+TARGETS_MM = {(3, 1.0): 8.0, (3, 1.15): 10.0, (5, 1.0): 15.0}
 
 
-def flight(job: tuple[str, str, float]) -> dict[str, Any]:
-    path, controller, mass = job
-    eight = sil.FigureEight()
-    log = sil.fly(sil.load_sil(Path(path)), controller, eight, duration_s=eight.end + 1.0,
-                  mass_scale=mass, position_noise_m=0.001, velocity_noise_mps=0.005, seed=1)
-    window = (log.t >= eight.eight_start) & (log.t < eight.eight_end)
-    return {"controller": controller, "mass_scale": mass,
-            "rms_m": log.rms_error(eight.eight_start, eight.eight_end),
+def flight(job: tuple[str, int, str, float]) -> dict[str, Any]:
+    path, case, controller, mass = job
+    eight = EIGHTS[case]
+    plan = eight.plan()
+    log = sil.fly(sil.load_sil(Path(path)), controller, plan, mass_scale=mass,
+                  position_noise_m=0.001, velocity_noise_mps=0.005, seed=1)
+    window = (log.t >= plan.window_s[0]) & (log.t < plan.window_s[1])
+    return {"loops": eight.loops, "duration_s": eight.duration_s,
+            "peak_speed_mps": eight.peak_speed_mps, "controller": controller,
+            "mass_scale": mass, "rms_m": log.rms_error(*plan.window_s),
             "mean_z_error_m": float((log.position[window, 2] - log.reference[window, 2]).mean()),
             "max_motor_n": float(log.motors.max()),
             "landed_z_m": float(log.position[-1, 2])}
 
 
+def identification(path: str, work: Path) -> dict[str, Any]:
+    """The lag fitted on the app's own SIL flights, as `empc-gen identify` fits a log."""
+    module = sil.load_sil(Path(path))
+    out = {}
+    for name, scenario in (("position steps", PositionSteps()),
+                           ("three loops of the eight", FigureEight(loops=3).plan())):
+        kwargs = {"duration_s": scenario.end + 0.5} if isinstance(scenario, PositionSteps) else {}
+        log = sil.fly(module, "empc", scenario, position_noise_m=0.001,
+                      velocity_noise_mps=0.005, seed=1, **kwargs)
+        csv = write_flight_log(work / f"{name.replace(' ', '_')}.csv", log.t,
+                               log.logged[:, 1:4], log.velocity, log.logged[:, 4:7])
+        fit = identify_lag(read_flight_log(csv))
+        out[name] = {a.axis: {"tau_s": a.lag.tau_s if a.lag else None,
+                              "r2": a.lag.r2 if a.lag else None,
+                              "lag_delay_tau_s": a.lag_delay.tau_s if a.lag_delay else None,
+                              "delay_s": a.lag_delay.delay_s if a.lag_delay else None}
+                     for a in fit.axes}
+    return out
+
+
+def plot(rows: list[dict[str, Any]], path: Path) -> None:
+    """The RMS error against the eight's peak speed, per controller, both masses."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for k, controller in enumerate(CONTROLLERS):
+        for mass, style in zip(MASSES, ("-", "--"), strict=True):
+            mine = [r for r in rows if r["controller"] == controller and r["mass_scale"] == mass]
+            swept = sorted((r["peak_speed_mps"], r["rms_m"]) for r in mine
+                           if r["duration_s"] == 20.0)
+            ax.plot([m[0] for m in swept], [1e3 * m[1] for m in swept], style, marker="o",
+                    color=f"C{k}", label=f"{controller}{'' if mass == 1.0 else ' +15 % mass'}")
+            short = [r for r in mine if r["duration_s"] != 20.0]
+            ax.plot([r["peak_speed_mps"] for r in short], [1e3 * r["rms_m"] for r in short],
+                    "s" if mass == 1.0 else "D", color=f"C{k}", fillstyle="none",
+                    markersize=8)
+    ax.set_title("circles: 3-6 loops in 20 s; open squares (diamonds +15 %): one loop in 5 s",
+                 fontsize=8)
+    ax.set_xlabel("figure-eight peak speed (m/s)")
+    ax.set_ylabel("RMS 3-D error (mm)")
+    ax.set_yscale("log")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+
+
 def glue_inputs() -> list[Any]:
     """States near the figure-eight's setpoints (1 cm, 2 cm/s off), level, 12 of them."""
-    import numpy as np
-
-    eight, rng = sil.FigureEight(), np.random.default_rng(2)
+    eight, rng = FigureEight(), np.random.default_rng(2)
     rows = []
     for t in np.linspace(eight.eight_start, eight.eight_end, 12):
         sp = eight(float(t))
@@ -96,22 +164,40 @@ def main() -> int:
               f"alone {counted.step} on the same inputs: the glue {counted.glue}; with the "
               f"step's worst case {step_worst}: {counted.glue + step_worst} (<= 3000: "
               f"{'met' if counted.glue + step_worst <= 3000 else 'MISSED'})", flush=True)
-        jobs = [(module.__file__, c, m) for c in CONTROLLERS for m in MASSES]
+        jobs = [(module.__file__, k, c, m) for k in range(len(EIGHTS)) for m in MASSES
+                for c in CONTROLLERS]
         with ProcessPoolExecutor(max_workers=2) as pool:
             rows = list(pool.map(flight, jobs))
-        by = {(r["controller"], r["mass_scale"]): r for r in rows}
-        for r in rows:
-            print(f"{r['controller']:10s} mass x{r['mass_scale']:.2f}  "
-                  f"RMS {1e3 * r['rms_m']:6.1f} mm"
-                  f"  mean z error {1e3 * r['mean_z_error_m']:6.1f} mm"
-                  f"  max motor {r['max_motor_n']:.3f} N", flush=True)
-        nominal = by[("empc", 1.0)]["rms_m"] <= by[("mellinger", 1.0)]["rms_m"]
-        heavy = by[("empc", 1.15)]["rms_m"] <= 0.5 * by[("mellinger", 1.15)]["rms_m"]
-        section["targets"] = {"nominal_le_mellinger": nominal, "heavy_le_half_mellinger": heavy}
-        print(f"nominal: empc {1e3 * by[('empc', 1.0)]['rms_m']:.1f} mm <= Mellinger "
-              f"{1e3 * by[('mellinger', 1.0)]['rms_m']:.1f}: {'met' if nominal else 'MISSED'}; "
-              f"+15 %: empc {1e3 * by[('empc', 1.15)]['rms_m']:.1f} mm <= 0.5 x Mellinger "
-              f"{1e3 * by[('mellinger', 1.15)]['rms_m']:.1f}: {'met' if heavy else 'MISSED'}")
+        by = {(r["loops"], r["mass_scale"], r["controller"]): r["rms_m"] for r in rows}
+        print(f"{'loops':>5} {'peak m/s':>8} {'mass':>5} | "
+              + " | ".join(f"{c:>11}" for c in CONTROLLERS) + " | app <= Mellinger")
+        beaten = []
+        for eight in EIGHTS:
+            for m in MASSES:
+                mine = [by[(eight.loops, m, c)] for c in CONTROLLERS]
+                ok = mine[0] <= by[(eight.loops, m, "mellinger")]
+                beaten.append(ok)
+                print(f"{eight.loops:>5} {eight.peak_speed_mps:>8.2f} {m:>5.2f} | "
+                      + " | ".join(f"{1e3 * v:>8.1f} mm" for v in mine)
+                      + f" | {'met' if ok else 'MISSED'}", flush=True)
+        targets = {"the app ≤ the Mellinger at every speed and mass": all(beaten)}
+        for (loops, m), limit in TARGETS_MM.items():
+            got = 1e3 * by[(loops, m, "empc")]
+            targets[f"{loops} loops{'' if m == 1.0 else ' +15 %'} ≤ {limit:g} mm"] = got <= limit
+            print(f"{loops} loops, mass x{m:.2f}: app {got:.1f} mm <= {limit:g} mm: "
+                  f"{'met' if got <= limit else 'MISSED'}")
+        section["targets"] = targets
+        section["plot"] = PLOT
+        OUT.mkdir(parents=True, exist_ok=True)
+        plot(rows, OUT / PLOT)
+        (ROOT / "docs" / "img").mkdir(exist_ok=True)
+        shutil.copyfile(OUT / PLOT, ROOT / "docs" / "img" / PLOT)
+        print(f"plot: {OUT / PLOT} (and docs/img/{PLOT})")
+        section["identified"] = identification(module.__file__, work)
+        for name, axes in section["identified"].items():
+            print(f"lag identified on {name}: " + ", ".join(
+                f"{axis} tau {v['tau_s']:.3f} s" if v["tau_s"] is not None else f"{axis} -"
+                for axis, v in axes.items()))
         section["flights"] = rows
         if not args.no_image and shutil.which("arm-none-eabi-gcc"):
             stock = work / "stock"
@@ -134,7 +220,21 @@ def main() -> int:
                   f"+{ram} B RAM (<= 1024: {'met' if ram <= 1024 else 'MISSED'}) over the "
                   f"firmware's out-of-tree example")
     save_section(OUT, "crazyflie", section)
+    write_doc(section)
     return 0
+
+
+def write_doc(section: dict[str, Any]) -> None:
+    """Replace the generated block of docs/crazyflie.md with this run's tables."""
+    text = DOC.read_text()
+    if BEGIN not in text or END not in text:
+        print(f"{DOC}: no generated block ({BEGIN} ... {END}); not updated")
+        return
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    block = wrap([CRAZYFLIE_PROSE, "", *markdown(section)])
+    DOC.write_text(head + BEGIN + "\n" + "\n".join(block) + "\n" + END + tail)
+    print(f"written: the measured block of {DOC.relative_to(ROOT)}")
 
 
 if __name__ == "__main__":

@@ -382,20 +382,51 @@ def three_d(s: Section) -> list[str]:
             "misses miss: [three_d.md](three_d.md#measured)."]
 
 
+CRAZYFLIE_PROSE = (
+    "`examples/crazyflie.toml` built with `--target crazyflie`; its glue and controller "
+    "compiled on the host with the firmware's attitude loop, its PID, Mellinger, "
+    "Brescianini and Lee controllers, its planner and power distribution, flown at 1 kHz "
+    "per motor on RotorPy's Crazyflie: take off to 1 m, a figure-eight of 1.5 m × 0.75 m, "
+    "land, streamed by the firmware's planner as the high-level commander streams it "
+    "(position, velocity, acceleration, jerk, yaw, the plan's attitude rate; 100 Hz). One "
+    "loop in 5 s (1 s speed ramps), three to six loops in 20 s (2 s ramps); the plant's mass "
+    "nominal and +15 % (the spec unchanged), 1 mm / 5 mm/s noise, seed 1; RMS 3-D error "
+    "over the eight. The firmware's controllers run with their own tuning. The image: cf2 "
+    "with the app against the firmware's own out-of-tree example.")
+
+
 def crazyflie(s: Section) -> list[str]:
-    rows = [[str(r.get("controller")), number(r.get("mass_scale"), ".2f"), mm(r.get("rms_m")),
-             mm(r.get("mean_z_error_m")), number(r.get("max_motor_n"), ".3f")]
-            for r in s.get("flights", [])]
+    flights: list[Section] = s.get("flights", [])
+    controllers = list(dict.fromkeys(str(r["controller"]) for r in flights))
+    cases = list(dict.fromkeys((r["loops"], r["duration_s"], r["peak_speed_mps"],
+                                r["mass_scale"]) for r in flights))
+    rms = {(r["loops"], r["duration_s"], r["mass_scale"], r["controller"]): r["rms_m"]
+           for r in flights}
+    rows = []
+    for loops, duration, speed, mass in cases:
+        mine = [rms.get((loops, duration, mass, c)) for c in controllers]
+        app, mellinger = (rms.get((loops, duration, mass, c)) for c in ("empc", "mellinger"))
+        rows.append([f"{loops} in {duration:g} s", number(speed, ".2f"), number(mass, ".2f"),
+                     *(mm(v) for v in mine),
+                     "met" if app is not None and mellinger is not None and app <= mellinger
+                     else "**missed**"])
     targets = s.get("targets", {})
     glue = s.get("glue_instructions_m4f", {})
     image = s.get("image", {})
     added = image.get("added", {})
-    return [*table(["controller", "mass ×", "figure-eight RMS mm", "mean z error mm",
-                    "largest motor N"], rows, left=1), "",
-            f"Targets: nominal RMS ≤ Mellinger's: "
-            f"{'met' if targets.get('nominal_le_mellinger') else '**missed**'}; +15 % ≤ 0.5 × "
-            f"Mellinger's: {'met' if targets.get('heavy_le_half_mellinger') else '**missed**'}.",
-            "", f"Cortex-M4F: the step {s.get('step_instructions_m4f')} instructions worst case; "
+    identified = s.get("identified", {})
+    lines = [*table(["loops", "peak m/s", "mass ×", *(f"{c} mm" for c in controllers),
+                     "app ≤ Mellinger"], rows, left=1), "",
+             "Targets: " + "; ".join(f"{key}: {'met' if ok else '**missed**'}"
+                                     for key, ok in targets.items()) + ".", "",
+             f"![RMS error against the eight's peak speed](img/{s.get('plot', '')})", ""]
+    for name, axes in identified.items():
+        lines.append(f"- The lag `empc-gen identify` fits on the app's {name}: " + ", ".join(
+            f"{axis} tau {number(v.get('tau_s'), '.3f')} s (with a delay: tau "
+            f"{number(v.get('lag_delay_tau_s'), '.3f')} s, delay {number(v.get('delay_s'), '.3f')}"
+            " s)" for axis, v in axes.items()) + ".")
+    return [*lines, "",
+            f"Cortex-M4F: the step {s.get('step_instructions_m4f')} instructions worst case; "
             f"the glue's position tick {glue.get('tick')} with the step {glue.get('step')} on "
             f"the same inputs: the glue {glue.get('glue')}, so glue + step ≤ "
             f"{glue.get('glue_plus_step_worst')} (target ≤ 3,000). Image: "
@@ -678,12 +709,7 @@ SECTIONS: tuple[tuple[str, str, str, Renderer], ...] = (
      "the Cortex-M4F builds of the helix.",
      three_d),
     ("crazyflie", "The Crazyflie app against the firmware's controllers (`bench/crazyflie.py`)",
-     "`examples/crazyflie.toml` built with `--target crazyflie`; its glue and controller "
-     "compiled on the host with the firmware's attitude loop, PID, Mellinger and power "
-     "distribution, flown at 1 kHz per motor on RotorPy's Crazyflie: take off to 1 m, a "
-     "figure-eight of 1.5 m × 0.75 m (three loops in 20 s, up to 1.0 m/s), land; the "
-     "plant's mass nominal and +15 % (the spec unchanged), 1 mm / 5 mm/s noise, seed 1. "
-     "The image: cf2 with the app against the firmware's own out-of-tree example.",
+     CRAZYFLIE_PROSE,
      crazyflie),
     ("online_host", "Host, online: ns per call (`bench/online_host.py`)",
      "Nanoseconds per call on this host, timed in C (`clock_gettime`): the generated "

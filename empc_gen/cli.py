@@ -234,10 +234,12 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def _sim_crazyflie(args: argparse.Namespace, target: Path) -> int:
-    """``sim --plant crazyflie``: the app, the firmware's PID and Mellinger on one stream."""
+    """``sim --plant crazyflie``: the app and the firmware's controllers on the planner's eight."""
     from empc_gen.crazyflie import find_firmware
+    from empc_gen.identify import write_flight_log
     from empc_gen.pipeline import generate
     from empc_gen.sim import crazyflie_sil as sil
+    from empc_gen.sim.crazyflie_plan import FigureEight
 
     staging = staging_directory(target)
     try:
@@ -251,13 +253,19 @@ def _sim_crazyflie(args: argparse.Namespace, target: Path) -> int:
                          progress=_progress)
         _progress("compiling the app with the firmware's controllers for the host")
         module = sil.build_sil(built.directory, base, staging / "sil")
-        eight = sil.FigureEight()
+        eight = FigureEight()
+        plan = eight.plan()
         logs = {}
         for name in sil.CONTROLLERS:
-            _progress(f"flying {name}: {eight.end + 1.0:g} s at 1 kHz on RotorPy's Crazyflie")
-            logs[name] = sil.fly(module, name, eight, duration_s=eight.end + 1.0,
-                                 position_noise_m=0.001, velocity_noise_mps=0.005, seed=1)
+            _progress(f"flying {name}: {plan.duration_s:g} s at 1 kHz on RotorPy's Crazyflie, "
+                      "streamed by the firmware's planner")
+            logs[name] = sil.fly(module, name, plan, position_noise_m=0.001,
+                                 velocity_noise_mps=0.005, seed=1)
         figures, written = sil.write_report(logs, eight, staging)
+        app = logs["empc"]   # the app's log group as cfclient records it: empc-gen identify
+        written.append(write_flight_log(staging / f"{built.spec.name}_log.csv", app.t,
+                                        app.logged[:, 1:4], app.velocity, app.logged[:, 4:7],
+                                        name=built.spec.name))
         shutil.rmtree(staging / "sil", ignore_errors=True)
         shutil.rmtree(staging / "firmware", ignore_errors=True)
     except BaseException:

@@ -117,6 +117,22 @@ def _setpoint_weights(spec: Spec) -> tuple[list[float], list[float]]:
     return (list(horizon * j / m), list(0.5 * horizon**2 * j * (j - 1) / (m * (m - 1))))
 
 
+def _setpoint_lead(spec: Spec) -> list[str | None] | None:
+    """Return the lead per axis (x, y, z) the glue puts on the setpoint's jerk, or None.
+
+    The glue's window is the setpoint's parabola, which has no jerk for the step to lead
+    the command by (``u + lead_s j_ref``, 0 there): the glue leads the window's
+    acceleration by the setpoint's jerk instead, ``a + lead_s j`` (`estimator.lag_model`'s
+    lead_s), on the axes whose lead is not 0.
+    """
+    from empc_gen.estimator import lag_model
+
+    lag = lag_model(spec)
+    if lag is None or not any(lag.lead_s):
+        return None
+    return [f"{float(t)!r}f" if t else None for t in lag.lead_s]
+
+
 def _context(spec: Spec) -> dict[str, Any]:
     velocity_weight, accel_weight = _setpoint_weights(spec)
     return {
@@ -126,6 +142,8 @@ def _context(spec: Spec) -> dict[str, Any]:
         "velocity_weight": [f"{float(w)!r}f" for w in velocity_weight],
         "accel_weight": [f"{float(w) + 0.0!r}f" for w in accel_weight],
         "jump_m": f"{JUMP_M!r}f", "motors": MOTORS, "disturbance": spec.disturbance is not None,
+        "body_rates": spec.codegen.body_rates,
+        "setpoint_lead": _setpoint_lead(spec),
         "sources": [f"{spec.name}.o", f"{spec.name}_data.o", f"{spec.name}_crazyflie.o"],
     }
 

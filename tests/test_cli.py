@@ -220,11 +220,11 @@ def test_info_prints_the_largest_horizontal_box(capsys: pytest.CaptureFixture[st
 
     from empc_gen.spec import load_spec
 
-    assert main(["info", str(CRAZYFLIE_TOML)]) == 0
+    assert main(["info", str(CRAZYFLIE_TOML), "--vertical", "-4,4"]) == 0
     out = capsys.readouterr().out
     assert ("  xy box   largest horizontal box for z in [-4, 4] m/s^2 (NED): +-3.827 m/s^2 "
             "(limited by max_tilt_rad)\n") in out
-    assert main(["info", str(CRAZYFLIE_TOML), "--vertical", "-3.4,3"]) == 0
+    assert main(["info", str(CRAZYFLIE_TOML)]) == 0   # the example's own: -3.4, 3
     line = [row for row in capsys.readouterr().out.splitlines() if "xy box" in row]
     assert line == ["  xy box   largest horizontal box for z in [-3.4, 3] m/s^2 (NED): "
                     "+-4.486 m/s^2 (limited by max_tilt_rad)"]

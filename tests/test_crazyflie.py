@@ -144,25 +144,52 @@ def sil_module(app: Path, firmware: Path, tmp_path_factory: pytest.TempPathFacto
 
 @pytest.mark.slow
 def test_the_sil_flies_the_app_beside_the_firmware_s_mellinger(sil_module) -> None:
-    """One loop of the figure-eight at 1 kHz on RotorPy's Crazyflie with the firmware's
-    attitude PID: the harness is checked by the firmware's own Mellinger (it flies the same
-    setpoints within 4 cm RMS, which a wrong motor map, frame or unit would not), and the
-    app tracks at least as closely; both take off, land and stop their motors."""
+    """One loop of the figure-eight, streamed by the firmware's planner, at 1 kHz on
+    RotorPy's Crazyflie with the firmware's attitude PID.
+
+    The stream is checked against the eight's closed form: the commander's jerk and its
+    attitude rate (the plan's omega) are what flatness gives from the analytic curve. The
+    harness is checked by the firmware's own Mellinger (it flies the same plan within 3 cm
+    RMS, which a wrong motor map, frame or unit would not); the app tracks at least as
+    closely; both take off, land and stop their motors. The app's rate feed-forward is
+    the Python twin's body rates (`flatness.body_rates`) of its logged commands, their
+    jerk the change over a step: the compiled law and glue against the model, in flight."""
+    from empc_gen.flatness import body_rates
     from empc_gen.sim import crazyflie_sil as sil
+    from empc_gen.sim.crazyflie_plan import FigureEight, Setpoint
 
     module = sil_module
-    eight = sil.FigureEight(loops=1, duration_s=20.0 / 3, hover_s=0.5, land_s=1.5)
+    eight = FigureEight(loops=1, duration_s=5.0, ramp_s=1.0, hover_s=0.5, land_s=1.5)
+    plan = eight.plan()
     figures = {}
     for controller in ("mellinger", "empc"):
-        log = sil.fly(module, controller, eight, duration_s=eight.end + 0.5,
-                      position_noise_m=0.001, velocity_noise_mps=0.005, seed=1)
-        figures[controller] = log.rms_error(eight.eight_start, eight.eight_end)
+        log = sil.fly(module, controller, plan, position_noise_m=0.001,
+                      velocity_noise_mps=0.005, seed=1)
+        figures[controller] = log.rms_error(*plan.window_s)
         hover = (log.t > eight.takeoff_s + 0.5) & (log.t < eight.eight_start)
         assert np.all(np.abs(log.position[hover, 2] - eight.height) < 0.05), controller
-        assert np.all(log.motors[log.t > eight.end + 0.05] == 0.0)     # stopped
-        assert log.position[-1, 2] < 0.02                                # landed
-    assert figures["mellinger"] < 0.04, figures
+        assert np.all(log.motors[log.t > plan.duration_s - 0.5] == 0.0)   # stopped
+        assert log.position[-1, 2] < 0.02                                  # landed
+    assert figures["mellinger"] < 0.03, figures
     assert figures["empc"] <= figures["mellinger"], figures
+
+    window = np.flatnonzero((log.t >= plan.window_s[0]) & (log.t < plan.window_s[1]))
+    analytic = np.array([Setpoint.of_flat(*eight.flat(t)).values() for t in log.t[window]])
+    streamed = log.setpoint[window]
+    # the pieces interpolate the eight (degree 7, <= 0.75 s): 0.06 mm, 2.5 % of the jerk
+    assert np.abs(streamed[:, 0:3] - analytic[:, 0:3]).max() < 1e-4        # position, m
+    jerk = np.abs(analytic[:, 9:12]).max()
+    assert np.abs(streamed[:, 9:12] - analytic[:, 9:12]).max() < 0.03 * jerk
+    rate = np.abs(analytic[:, 13:16]).max()
+    assert rate > 20.0                                                       # deg/s: excited
+    assert np.abs(streamed[:, 13:16] - analytic[:, 13:16]).max() < 0.03 * rate
+
+    ff, accel = log.logged[window, 11:14], log.logged[window, 1:4]           # FLU, deg/s
+    ned = accel * [1.0, -1.0, -1.0]
+    twin = np.array([body_rates(a, (a - b) * 100.0, 0.0, 9.81)
+                     for a, b in zip(ned[1:], ned[:-1], strict=True)])     # FRD, rad/s
+    assert np.abs(ff[1:]).max() > 5.0
+    assert np.abs(ff[1:] - np.degrees(twin) * [1.0, 1.0, -1.0]).max() < 0.02 * np.abs(ff).max()
 
 
 def test_the_spec_example_is_a_valid_crazyflie_spec() -> None:
@@ -197,16 +224,17 @@ def test_the_app_survives_estimator_faults_and_a_stop(sil_module) -> None:
     windup, and the vehicle settles where the estimate says 1 m up at the origin), then a
     stop (motors 0, the law reset: d = 0 at the next step) and a new take-off."""
     from empc_gen.sim import crazyflie_sil as sil
+    from empc_gen.sim.crazyflie_plan import FigureEight, Setpoint
 
     module = sil_module
-    rise = sil.FigureEight()
+    rise = FigureEight()
 
-    def setpoints(t: float) -> sil.Setpoint:
+    def setpoints(t: float) -> Setpoint:
         if 7.0 <= t < 7.5:
-            return sil.Setpoint(np.zeros(3), np.zeros(3), np.zeros(3), stop=True)
+            return Setpoint(np.zeros(3), np.zeros(3), np.zeros(3), stop=True)
         if t < rise.takeoff_s:
             return rise(t)
-        return sil.Setpoint(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3))
+        return Setpoint(np.array([0.0, 0.0, 1.0]), np.zeros(3), np.zeros(3))
 
     def estimate(t: float, seen: np.ndarray) -> np.ndarray:
         seen = seen.copy()

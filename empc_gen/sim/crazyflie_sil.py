@@ -1,11 +1,13 @@
 """The Crazyflie SIL: the app and the firmware's own controllers on a host, at 1 kHz.
 
 The app's glue and the generated controller (``empc-gen build --target crazyflie``) are
-compiled on the host together with the firmware's attitude and position PIDs, its PID and
-Mellinger controllers and its power distribution (the sources its ``bindings/setup.py``
-builds on a host, with ``-DUNIT_TEST_MODE``), and a harness of ours
-(`templates/crazyflie_sil.c.j2`: one stabilizer tick, then ``powerDistribution`` and
-``powerDistributionCap``, the motors' thrusts in newtons). cffi builds it; no SWIG.
+compiled on the host together with the firmware's attitude and position PIDs, its PID,
+Mellinger, Brescianini and Lee controllers, its planner (``planner.c``, ``pptraj.c``) and
+its power distribution (the sources its ``bindings/setup.py`` builds on a host, with
+``-DUNIT_TEST_MODE``), and a harness of ours (`templates/crazyflie_sil.c.j2`: the
+high-level commander's update of the setpoint from the planner, one stabilizer tick, then
+``powerDistribution`` and ``powerDistributionCap``, the motors' thrusts in newtons). cffi
+builds it; no SWIG. What it streams: `empc_gen.sim.crazyflie_plan`.
 
 The plant is RotorPy's Crazyflie (``rotorpy.vehicles.crazyflie_params``) driven per motor:
 its equations of motion and motor lag (``Multirotor._s_dot_fn``), integrated here by the
@@ -34,16 +36,22 @@ import numpy as np
 
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError, EmpcError
+from empc_gen.sim.crazyflie_plan import FigureEight, HighLevelPlan, Setpoint
 from empc_gen.templating import render as render_template
 from empc_gen.version import __version__
 
 # The firmware's sources the harness links (bindings/setup.py at 2a18fc29 lists them as
 # building on a host), and their include directories.
 FIRMWARE_SOURCES = (
+    "src/modules/src/planner.c",
+    "src/modules/src/pptraj.c",
+    "src/modules/src/pptraj_compressed.c",
     "src/modules/src/controller/controller_pid.c",
     "src/modules/src/controller/position_controller_pid.c",
     "src/modules/src/controller/attitude_pid_controller.c",
     "src/modules/src/controller/controller_mellinger.c",
+    "src/modules/src/controller/controller_brescianini.c",
+    "src/modules/src/controller/controller_lee.c",
     "src/modules/src/power_distribution_quadrotor.c",
     "src/utils/src/pid.c",
     "src/utils/src/filter.c",
@@ -56,7 +64,8 @@ FIRMWARE_INCLUDES = (
     "src/drivers/interface", "src/platform/interface", "vendor/CMSIS/CMSIS/DSP/Include",
     "vendor/CMSIS/CMSIS/Core/Include",
 )
-CONTROLLERS = {"empc": 0, "pid": 1, "mellinger": 2}
+CONTROLLERS = {"empc": 0, "pid": 1, "mellinger": 2, "brescianini": 3, "lee": 4}
+COMMANDS = {"takeoff": 0, "start_trajectory": 1, "land": 2, "stop": 3}
 TICK_S = 0.001
 ROTOR_OF_MOTOR = (1, 2, 3, 0)   # M1..M4 -> RotorPy's r2, r3, r4, r1 (index of rotor)
 GRAVITY = 9.81
@@ -193,9 +202,12 @@ def build_sil(app: Path, firmware: Path, work: Path) -> Any:
     harness.write_text(render_template("crazyflie_sil.c.j2", name=name, version=__version__))
     ffi = FFI()
     ffi.cdef("void sil_init(int controller);\n"
+             "int sil_define_trajectory(int n, const double *coefficients);\n"
+             "int sil_command(double t, int kind, const double args[2]);\n"
              "void sil_tick(unsigned int tick, const double state[13], "
-             "const double setpoint[11], double motors[4]);\n"
-             "void sil_logged(double values[9]);")
+             "const double *setpoint, double motors[4]);\n"
+             "void sil_setpoint(double values[17]);\n"
+             "void sil_logged(double values[14]);")
     module = f"_{name}_crazyflie_sil"
     sources = [str(base / s) for s in FIRMWARE_SOURCES]
     sources += [str(p) for p in sorted((copy / "src").glob("*.c"))] + [str(harness)]
@@ -272,108 +284,22 @@ class CrazyfliePlant:
 
 
 @dataclass(frozen=True)
-class Setpoint:
-    """What the high-level commander streams: position, velocity, acceleration, yaw."""
-
-    position: FloatArray
-    velocity: FloatArray
-    acceleration: FloatArray
-    yaw_deg: float = 0.0
-    stop: bool = False
-
-
-def _smooth(tau: float) -> tuple[float, float, float]:
-    """Quintic smoothstep on [0, 1] and its first two derivatives (C2 at both ends)."""
-    t = min(max(tau, 0.0), 1.0)
-    inside = 0.0 < tau < 1.0
-    return (10 * t**3 - 15 * t**4 + 6 * t**5, (30 * t**2 - 60 * t**3 + 30 * t**4) * inside,
-            (60 * t - 180 * t**2 + 120 * t**3) * inside)
-
-
-@dataclass(frozen=True)
-class FigureEight:
-    """The SIL's setpoints: take off, a figure-eight, land, stop.
-
-    Take off to ``height``, a figure-eight ``width`` x ``width / 2`` for ``loops`` loops in
-    ``duration_s`` (its speed ramped in and out over ``ramp_s``, C2), hover, land, stop.
-    The eight: x = (w / 2) sin(phi), y = (w / 4) sin(2 phi).
-    """
-
-    height: float = 1.0
-    width: float = 1.5
-    loops: int = 3
-    duration_s: float = 20.0
-    takeoff_s: float = 2.0
-    hover_s: float = 1.0
-    ramp_s: float = 2.0
-    land_s: float = 2.0
-
-    @property
-    def eight_start(self) -> float:
-        """When the figure-eight starts (its speed ramps in from there)."""
-        return self.takeoff_s + self.hover_s
-
-    @property
-    def eight_end(self) -> float:
-        """When the figure-eight has ramped out (the RMS window's end)."""
-        return self.eight_start + self.duration_s + self.ramp_s
-
-    @property
-    def end(self) -> float:
-        """When the stop is sent (after the landing)."""
-        return self.eight_end + self.hover_s + self.land_s
-
-    def __call__(self, t: float) -> Setpoint:
-        """Return the setpoint at t."""
-        zero = np.zeros(3)
-        h = self.height
-        if t < self.takeoff_s:                              # take-off: 0 -> h
-            s, ds, dds = _smooth(t / self.takeoff_s)
-            return Setpoint(np.array([0.0, 0.0, h * s]),
-                            np.array([0.0, 0.0, h * ds / self.takeoff_s]),
-                            np.array([0.0, 0.0, h * dds / self.takeoff_s**2]))
-        if t >= self.end:
-            return Setpoint(zero, zero, zero, stop=True)
-        land_start = self.end - self.land_s
-        if t >= land_start:                                 # landing: h -> 0
-            s, ds, dds = _smooth((t - land_start) / self.land_s)
-            return Setpoint(np.array([0.0, 0.0, h * (1 - s)]),
-                            np.array([0.0, 0.0, -h * ds / self.land_s]),
-                            np.array([0.0, 0.0, -h * dds / self.land_s**2]))
-        omega = 2 * np.pi * self.loops / self.duration_s
-        # the phase: its rate ramps 0 -> omega over ramp_s at the start, back to 0 at the end
-        tau = min(max(t - self.eight_start, 0.0), self.duration_s + self.ramp_s)
-        up = _smooth(tau / self.ramp_s)
-        down = _smooth((tau - self.duration_s) / self.ramp_s)
-        rate = omega * (up[0] - down[0])
-        accel = omega * (up[1] - down[1]) / self.ramp_s
-        phase = omega * (self._integral(tau / self.ramp_s) * self.ramp_s
-                         - self._integral((tau - self.duration_s) / self.ramp_s) * self.ramp_s)
-        a, b = self.width / 2, self.width / 4
-        pos = np.array([a * np.sin(phase), b * np.sin(2 * phase), h])
-        vel = np.array([a * np.cos(phase) * rate, 2 * b * np.cos(2 * phase) * rate, 0.0])
-        acc = np.array([a * (np.cos(phase) * accel - np.sin(phase) * rate**2),
-                        2 * b * (np.cos(2 * phase) * accel - 2 * np.sin(2 * phase) * rate**2), 0.0])
-        return Setpoint(pos, vel, acc)
-
-    @staticmethod
-    def _integral(tau: float) -> float:
-        """Return the integral of the smoothstep from 0 to tau (past 1, plus tau - 1)."""
-        t = min(max(tau, 0.0), 1.0)
-        return 2.5 * t**4 - 3 * t**5 + t**6 + max(tau - 1.0, 0.0)
-
-
-@dataclass(frozen=True)
 class SilLog:
-    """A SIL flight at 100 Hz: time, position, the setpoint's position, motors' thrusts.
+    """A SIL flight at 100 Hz: the plant, the setpoint the controller saw, the motors.
 
-    ``logged`` is the app's log group at each row (status, ax, ay, az, dx, dy, dz,
-    failures, step_us; Crazyflie frame), NaN for the firmware's controllers.
+    ``position`` and ``velocity`` are the plant's (Crazyflie frame), ``reference`` the
+    setpoint's position; ``setpoint`` its 17 values (`Setpoint.values`: position,
+    velocity, acceleration, jerk, yaw, attitude rate, stop); ``motors`` the thrusts (N);
+    ``logged`` the app's log group at each row (status, ax, ay, az, dx, dy, dz, failures,
+    step_us; Crazyflie frame), then its attitude setpoint (roll, pitch, deg) and the rate
+    feed-forward (roll, pitch, yaw, deg/s), NaN for the firmware's controllers.
     """
 
     t: FloatArray
     position: FloatArray
+    velocity: FloatArray
     reference: FloatArray
+    setpoint: FloatArray
     motors: FloatArray
     logged: FloatArray
 
@@ -384,59 +310,89 @@ class SilLog:
         return float(np.sqrt(np.mean(err**2)))
 
 
-def fly(module: Any, controller: str, setpoints: Callable[[float], Setpoint], *,
-        duration_s: float, mass_scale: float = 1.0, position_noise_m: float = 0.0,
-        velocity_noise_mps: float = 0.0, seed: int = 0,
+def upload(module: Any, plan: HighLevelPlan) -> None:
+    """Define the plan's pieces in the harness's trajectory memory (refused if too many)."""
+    pieces = np.ascontiguousarray(plan.pieces, dtype=float)
+    ffi = module.ffi
+    if module.lib.sil_define_trajectory(len(pieces), ffi.from_buffer("double[]", pieces)) < 0:
+        raise EmpcError(f"the plan has {len(pieces)} pieces; the trajectory memory holds 31")
+
+
+def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float], Setpoint], *,
+        duration_s: float | None = None, mass_scale: float = 1.0,
+        position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
         estimate: Callable[[float, FloatArray], FloatArray] | None = None,
         setpoint_hz: int = 100) -> SilLog:
     """Fly one controller at 1 kHz on RotorPy's Crazyflie; log at 100 Hz.
 
-    The setpoint is streamed at ``setpoint_hz`` (a divisor of 1000) and held in between,
-    as the high-level commander's stream. ``estimate(t, state)`` may replace the 13 values
-    the controller sees (position, velocity, quaternion, gyro): a fault of the state
-    estimator (a jump, a NaN).
+    ``setpoints`` is a `HighLevelPlan` (the firmware's planner streams it, as the
+    high-level commander does; its commands are sent at their times) or a function of t
+    giving a `Setpoint`, streamed at ``setpoint_hz`` (a divisor of 1000) and held in
+    between. ``duration_s`` defaults to the plan's. ``estimate(t, state)`` may replace the
+    13 values the controller sees (position, velocity, quaternion, gyro): a fault of the
+    state estimator (a jump, a NaN).
     """
     if controller not in CONTROLLERS:
         raise EmpcError(f"unknown controller {controller!r}; one of {', '.join(CONTROLLERS)}")
-    lib, ffi = module.lib, module.ffi
-    lib.sil_init(CONTROLLERS[controller])
-    plant = CrazyfliePlant(np.zeros(3), mass_scale=mass_scale)
-    rng = np.random.default_rng(seed)
-    state_c, setpoint_c = ffi.new("double[13]"), ffi.new("double[11]")
-    motors_c = ffi.new("double[4]")
-    rows: list[tuple[float, FloatArray, FloatArray, FloatArray, FloatArray]] = []
-    logged_c = ffi.new("double[9]")
+    planned = isinstance(setpoints, HighLevelPlan)
+    if duration_s is None:
+        if not isinstance(setpoints, HighLevelPlan):
+            raise EmpcError("fly: duration_s is needed with a setpoint function")
+        duration_s = setpoints.duration_s
     hold = round(1.0 / (setpoint_hz * TICK_S))
     if hold < 1 or hold * setpoint_hz * TICK_S != 1.0:
         raise EmpcError(f"setpoint_hz must divide 1000, got {setpoint_hz!r}")
+    lib, ffi = module.lib, module.ffi
+    lib.sil_init(CONTROLLERS[controller])
+    commands: list[Any] = []
+    if isinstance(setpoints, HighLevelPlan):
+        upload(module, setpoints)
+        commands = sorted(setpoints.commands, key=lambda c: c.t_s)
+    plant = CrazyfliePlant(np.zeros(3), mass_scale=mass_scale)
+    rng = np.random.default_rng(seed)
+    state_c, setpoint_c = ffi.new("double[13]"), ffi.new("double[17]")
+    motors_c, seen_c, args_c = ffi.new("double[4]"), ffi.new("double[17]"), ffi.new("double[2]")
+    logged_c = ffi.new("double[14]")
+    rows: list[tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]] = []
     for tick in range(round(duration_s / TICK_S)):
         t = tick * TICK_S
         s = plant.state()
-        if tick % hold == 0:
-            sp = setpoints(t)
+        while commands and commands[0].t_s <= t + 0.5 * TICK_S:
+            command = commands.pop(0)
+            args_c[0:2] = [*command.args, 0.0, 0.0][:2]
+            if lib.sil_command(t, COMMANDS[command.kind], args_c) != 0:
+                raise EmpcError(f"the planner refused {command.kind} at t = {t:.3f} s")
+        if not planned and tick % hold == 0:
+            assert not isinstance(setpoints, HighLevelPlan)
+            setpoint_c[0:17] = setpoints(t).values()
         noisy_p = s["x"] + rng.normal(0.0, position_noise_m, 3) if position_noise_m else s["x"]
         noisy_v = s["v"] + rng.normal(0.0, velocity_noise_mps, 3) if velocity_noise_mps else s["v"]
         seen = np.array([*noisy_p, *noisy_v, *s["q"], *np.degrees(s["w"])])
         state_c[0:13] = list(estimate(t, seen) if estimate is not None else seen)
-        setpoint_c[0:11] = [*sp.position, *sp.velocity, *sp.acceleration, sp.yaw_deg,
-                            1.0 if sp.stop else 0.0]
-        lib.sil_tick(tick, state_c, setpoint_c, motors_c)
+        lib.sil_tick(tick, state_c, ffi.NULL if planned else setpoint_c, motors_c)
         motors = np.array(list(motors_c))
         if tick % 10 == 0:
+            lib.sil_setpoint(seen_c)
             if controller == "empc":
                 lib.sil_logged(logged_c)
             logged = (np.array(list(logged_c)) if controller == "empc"
-                      else np.full(9, np.nan))
-            rows.append((t, s["x"].copy(), sp.position.copy(), motors, logged))
+                      else np.full(14, np.nan))
+            rows.append((t, s["x"].copy(), s["v"].copy(), np.array(list(seen_c)), motors,
+                         logged))
         plant.step(motors, state=s)
-    return SilLog(t=np.array([r[0] for r in rows]), position=np.array([r[1] for r in rows]),
-                  reference=np.array([r[2] for r in rows]), motors=np.array([r[3] for r in rows]),
-                  logged=np.array([r[4] for r in rows]))
+
+    def column(k: int) -> FloatArray:
+        return np.array([r[k] for r in rows])
+
+    setpoint = column(3)
+    return SilLog(t=column(0), position=column(1), velocity=column(2),
+                  reference=setpoint[:, 0:3], setpoint=setpoint, motors=column(4),
+                  logged=column(5))
 
 
 def write_report(logs: dict[str, SilLog], eight: FigureEight, out: Path) -> tuple[
         dict[str, Any], list[Path]]:
-    """Write metrics.json, log.csv and two plots of SIL flights on one setpoint stream."""
+    """Write metrics.json, log.csv and two plots of SIL flights of ``eight``'s plan."""
     import json
 
     import matplotlib
@@ -444,11 +400,12 @@ def write_report(logs: dict[str, SilLog], eight: FigureEight, out: Path) -> tupl
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    window = eight.plan().window_s
     figures: dict[str, Any] = {
         "scenario": {"height_m": eight.height, "width_m": eight.width, "loops": eight.loops,
-                     "duration_s": eight.duration_s, "window_s": [eight.eight_start,
-                                                                  eight.eight_end]},
-        "controllers": {name: {"rms_m": log.rms_error(eight.eight_start, eight.eight_end),
+                     "duration_s": eight.duration_s, "peak_speed_mps": eight.peak_speed_mps,
+                     "window_s": list(window), "stream": "the firmware's planner"},
+        "controllers": {name: {"rms_m": log.rms_error(*window),
                                "max_motor_n": float(log.motors.max()),
                                "landed_z_m": float(log.position[-1, 2])}
                         for name, log in logs.items()}}
@@ -474,7 +431,7 @@ def write_report(logs: dict[str, SilLog], eight: FigureEight, out: Path) -> tupl
     fig, ax = plt.subplots(figsize=(7, 4))
     for name, log in logs.items():
         ax.plot(log.t, 1e3 * np.linalg.norm(log.position - log.reference, axis=1), label=name)
-    ax.axvspan(eight.eight_start, eight.eight_end, color="0.9", label="figure-eight")
+    ax.axvspan(*window, color="0.9", label="figure-eight")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("3-D error (mm)")
     ax.set_yscale("log")
