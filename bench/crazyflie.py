@@ -6,7 +6,8 @@
   off to 1 m, a figure-eight of 1.5 m x 0.75 m, land, streamed by the firmware's planner
   as the high-level commander streams it (position, velocity, acceleration, jerk, yaw and
   the attitude rate of the plan's omega, at 100 Hz). The sweep: one loop in 5 s (ramped
-  over 1 s), three to six loops in 20 s (ramped over 2 s); each nominal and with the
+  over 1 s), three to six loops in 20 s (ramped over 2 s), and five heading 60 degrees
+  (the feed-forward's frame: the body's at any heading); each nominal and with the
   plant's mass +15 % (a battery swap; the spec unchanged); 1 mm / 5 mm/s noise on the
   state. RMS 3-D error over the figure-eight, and a plot of it against the eight's peak
   speed (build/bench/crazyflie_speed.png, copied to docs/img/).
@@ -55,7 +56,8 @@ BEGIN, END = "<!-- bench/crazyflie.py: begin -->", "<!-- bench/crazyflie.py: end
 MASSES = (1.0, 1.15)
 CONTROLLERS = ("empc", "mellinger", "brescianini", "lee", "pid")
 EIGHTS = (FigureEight(loops=1, duration_s=5.0, ramp_s=1.0),
-          *(FigureEight(loops=n) for n in (3, 4, 5, 6)))
+          *(FigureEight(loops=n) for n in (3, 4, 5, 6)),
+          FigureEight(loops=5, yaw_deg=60.0))   # a heading: the body rates' frame
 # the issue's targets (mm): (loops, mass) -> the app's RMS at most
 TARGETS_MM = {(3, 1.0): 8.0, (3, 1.15): 10.0, (5, 1.0): 15.0}
 
@@ -67,7 +69,8 @@ def flight(job: tuple[str, int, str, float]) -> dict[str, Any]:
     log = sil.fly(sil.load_sil(Path(path)), controller, plan, mass_scale=mass,
                   position_noise_m=0.001, velocity_noise_mps=0.005, seed=1)
     window = (log.t >= plan.window_s[0]) & (log.t < plan.window_s[1])
-    return {"loops": eight.loops, "duration_s": eight.duration_s,
+    return {"case": case, "loops": eight.loops, "duration_s": eight.duration_s,
+            "yaw_deg": eight.yaw_deg,
             "peak_speed_mps": eight.peak_speed_mps, "controller": controller,
             "mass_scale": mass, "rms_m": log.rms_error(*plan.window_s),
             "mean_z_error_m": float((log.position[window, 2] - log.reference[window, 2]).mean()),
@@ -105,7 +108,8 @@ def plot(rows: list[dict[str, Any]], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for k, controller in enumerate(CONTROLLERS):
         for mass, style in zip(MASSES, ("-", "--"), strict=True):
-            mine = [r for r in rows if r["controller"] == controller and r["mass_scale"] == mass]
+            mine = [r for r in rows if r["controller"] == controller
+                    and r["mass_scale"] == mass and not r["yaw_deg"]]
             swept = sorted((r["peak_speed_mps"], r["rms_m"]) for r in mine
                            if r["duration_s"] == 20.0)
             ax.plot([m[0] for m in swept], [1e3 * m[1] for m in swept], style, marker="o",
@@ -168,21 +172,24 @@ def main() -> int:
                 for c in CONTROLLERS]
         with ProcessPoolExecutor(max_workers=2) as pool:
             rows = list(pool.map(flight, jobs))
-        by = {(r["loops"], r["mass_scale"], r["controller"]): r["rms_m"] for r in rows}
+        by = {(r["case"], r["mass_scale"], r["controller"]): r["rms_m"] for r in rows}
         print(f"{'loops':>5} {'peak m/s':>8} {'mass':>5} | "
               + " | ".join(f"{c:>11}" for c in CONTROLLERS) + " | app <= Mellinger")
         beaten = []
-        for eight in EIGHTS:
+        for k, eight in enumerate(EIGHTS):
             for m in MASSES:
-                mine = [by[(eight.loops, m, c)] for c in CONTROLLERS]
-                ok = mine[0] <= by[(eight.loops, m, "mellinger")]
+                mine = [by[(k, m, c)] for c in CONTROLLERS]
+                ok = mine[0] <= by[(k, m, "mellinger")]
                 beaten.append(ok)
-                print(f"{eight.loops:>5} {eight.peak_speed_mps:>8.2f} {m:>5.2f} | "
+                heading = f" yaw {eight.yaw_deg:g}" if eight.yaw_deg else ""
+                print(f"{eight.loops:>5} {eight.peak_speed_mps:>8.2f} {m:>5.2f}{heading} | "
                       + " | ".join(f"{1e3 * v:>8.1f} mm" for v in mine)
                       + f" | {'met' if ok else 'MISSED'}", flush=True)
-        targets = {"the app ≤ the Mellinger at every speed and mass": all(beaten)}
+        targets = {"the app ≤ the Mellinger at every speed, mass and heading": all(beaten)}
         for (loops, m), limit in TARGETS_MM.items():
-            got = 1e3 * by[(loops, m, "empc")]
+            k = next(i for i, e in enumerate(EIGHTS)
+                     if e.loops == loops and e.duration_s == 20.0 and not e.yaw_deg)
+            got = 1e3 * by[(k, m, "empc")]
             targets[f"{loops} loops{'' if m == 1.0 else ' +15 %'} ≤ {limit:g} mm"] = got <= limit
             print(f"{loops} loops, mass x{m:.2f}: app {got:.1f} mm <= {limit:g} mm: "
                   f"{'met' if got <= limit else 'MISSED'}")

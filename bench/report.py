@@ -389,7 +389,8 @@ CRAZYFLIE_PROSE = (
     "per motor on RotorPy's Crazyflie: take off to 1 m, a figure-eight of 1.5 m × 0.75 m, "
     "land, streamed by the firmware's planner as the high-level commander streams it "
     "(position, velocity, acceleration, jerk, yaw, the plan's attitude rate; 100 Hz). One "
-    "loop in 5 s (1 s speed ramps), three to six loops in 20 s (2 s ramps); the plant's mass "
+    "loop in 5 s (1 s speed ramps), three to six loops in 20 s (2 s ramps), five heading 60° "
+    "(the take-off keeps the heading); the plant's mass "
     "nominal and +15 % (the spec unchanged), 1 mm / 5 mm/s noise, seed 1; RMS 3-D error "
     "over the eight. The firmware's controllers run with their own tuning. The image: cf2 "
     "with the app against the firmware's own out-of-tree example.")
@@ -398,16 +399,18 @@ CRAZYFLIE_PROSE = (
 def crazyflie(s: Section) -> list[str]:
     flights: list[Section] = s.get("flights", [])
     controllers = list(dict.fromkeys(str(r["controller"]) for r in flights))
-    cases = list(dict.fromkeys((r["loops"], r["duration_s"], r["peak_speed_mps"],
-                                r["mass_scale"]) for r in flights))
-    rms = {(r["loops"], r["duration_s"], r["mass_scale"], r["controller"]): r["rms_m"]
-           for r in flights}
+    cases = list(dict.fromkeys((r["loops"], r["duration_s"], r.get("yaw_deg", 0.0),
+                                r["peak_speed_mps"], r["mass_scale"]) for r in flights))
+    rms = {(r["loops"], r["duration_s"], r.get("yaw_deg", 0.0), r["mass_scale"],
+            r["controller"]): r["rms_m"] for r in flights}
     rows = []
-    for loops, duration, speed, mass in cases:
-        mine = [rms.get((loops, duration, mass, c)) for c in controllers]
-        app, mellinger = (rms.get((loops, duration, mass, c)) for c in ("empc", "mellinger"))
-        rows.append([f"{loops} in {duration:g} s", number(speed, ".2f"), number(mass, ".2f"),
-                     *(mm(v) for v in mine),
+    for loops, duration, yaw, speed, mass in cases:
+        mine = [rms.get((loops, duration, yaw, mass, c)) for c in controllers]
+        app, mellinger = (rms.get((loops, duration, yaw, mass, c)) for c in ("empc", "mellinger"))
+        heading = f", heading {yaw:g}°" if yaw else ""
+        rows.append([f"{loops} in {duration:g} s{heading}", number(speed, ".2f"),
+                     number(mass, ".2f"),
+                     *("lost (> 1 m)" if v is not None and v > 1.0 else mm(v) for v in mine),
                      "met" if app is not None and mellinger is not None and app <= mellinger
                      else "**missed**"])
     targets = s.get("targets", {})

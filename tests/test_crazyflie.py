@@ -144,8 +144,8 @@ def sil_module(app: Path, firmware: Path, tmp_path_factory: pytest.TempPathFacto
 
 @pytest.mark.slow
 def test_the_sil_flies_the_app_beside_the_firmware_s_mellinger(sil_module) -> None:
-    """One loop of the figure-eight, streamed by the firmware's planner, at 1 kHz on
-    RotorPy's Crazyflie with the firmware's attitude PID.
+    """One loop of the figure-eight, heading 60 degrees, streamed by the firmware's planner,
+    at 1 kHz on RotorPy's Crazyflie with the firmware's attitude PID.
 
     The stream is checked against the eight's closed form: the commander's jerk and its
     attitude rate (the plan's omega) are what flatness gives from the analytic curve. The
@@ -159,7 +159,8 @@ def test_the_sil_flies_the_app_beside_the_firmware_s_mellinger(sil_module) -> No
     from empc_gen.sim.crazyflie_plan import FigureEight, Setpoint
 
     module = sil_module
-    eight = FigureEight(loops=1, duration_s=5.0, ramp_s=1.0, hover_s=0.5, land_s=1.5)
+    eight = FigureEight(loops=1, duration_s=5.0, ramp_s=1.0, hover_s=0.5, land_s=1.5,
+                        yaw_deg=60.0)
     plan = eight.plan()
     figures = {}
     for controller in ("mellinger", "empc"):
@@ -174,10 +175,13 @@ def test_the_sil_flies_the_app_beside_the_firmware_s_mellinger(sil_module) -> No
     assert figures["empc"] <= figures["mellinger"], figures
 
     window = np.flatnonzero((log.t >= plan.window_s[0]) & (log.t < plan.window_s[1]))
-    analytic = np.array([Setpoint.of_flat(*eight.flat(t)).values() for t in log.t[window]])
+    analytic = np.array([Setpoint.of_flat(*eight.flat(t), yaw_deg=eight.yaw_deg).values()
+                         for t in log.t[window]])
     streamed = log.setpoint[window]
     # the pieces interpolate the eight (degree 7, <= 0.75 s): 0.06 mm, 2.5 % of the jerk
     assert np.abs(streamed[:, 0:3] - analytic[:, 0:3]).max() < 1e-4        # position, m
+    flying = (log.t > 0.1) & (log.t < plan.duration_s - 1.0)   # then the null setpoint
+    assert np.abs(log.setpoint[flying, 12] - eight.yaw_deg).max() < 1e-3  # the heading kept
     jerk = np.abs(analytic[:, 9:12]).max()
     assert np.abs(streamed[:, 9:12] - analytic[:, 9:12]).max() < 0.03 * jerk
     rate = np.abs(analytic[:, 13:16]).max()
@@ -186,7 +190,8 @@ def test_the_sil_flies_the_app_beside_the_firmware_s_mellinger(sil_module) -> No
 
     ff, accel = log.logged[window, 11:14], log.logged[window, 1:4]           # FLU, deg/s
     ned = accel * [1.0, -1.0, -1.0]
-    twin = np.array([body_rates(a, (a - b) * 100.0, 0.0, 9.81)
+    yaw_ned = -np.radians(eight.yaw_deg)                                     # the law's yaw
+    twin = np.array([body_rates(a, (a - b) * 100.0, yaw_ned, 9.81)
                      for a, b in zip(ned[1:], ned[:-1], strict=True)])     # FRD, rad/s
     assert np.abs(ff[1:]).max() > 5.0
     assert np.abs(ff[1:] - np.degrees(twin) * [1.0, 1.0, -1.0]).max() < 0.02 * np.abs(ff).max()

@@ -71,9 +71,14 @@ class Setpoint:
     stop: bool = False
 
     @staticmethod
-    def of_flat(p: FloatArray, v: FloatArray, a: FloatArray, j: FloatArray) -> Setpoint:
-        """Return the setpoint of a flat trajectory's derivatives at yaw 0 (rates by flatness)."""
-        return Setpoint(p, v, a, j, 0.0, np.degrees(body_rates(a, j, 0.0)))
+    def of_flat(p: FloatArray, v: FloatArray, a: FloatArray, j: FloatArray,
+                yaw_deg: float = 0.0) -> Setpoint:
+        """Return the setpoint of a flat trajectory's derivatives at a held yaw (deg).
+
+        The attitude rate is flatness of the jerk at that heading (`body_rates`).
+        """
+        return Setpoint(p, v, a, j, yaw_deg,
+                        np.degrees(body_rates(a, j, math.radians(yaw_deg))))
 
     def values(self) -> list[float]:
         """Return the 17 values the harness takes: p, v, a, j, yaw, attitude rate, stop."""
@@ -139,13 +144,15 @@ class HighLevelPlan:
 
     ``pieces`` is (n, 33): per piece the x, y, z and yaw coefficients (ascending powers of
     the time since the piece began) and the duration (s); ``window_s`` the interval the RMS
-    error is taken over; ``duration_s`` how long the flight runs.
+    error is taken over; ``duration_s`` how long the flight runs; ``initial_yaw_deg`` the
+    vehicle's heading on the ground (the take-off keeps it).
     """
 
     pieces: FloatArray
     commands: tuple[Command, ...]
     window_s: tuple[float, float]
     duration_s: float
+    initial_yaw_deg: float = 0.0
 
 
 def hermite_piece(start: FloatArray, end: FloatArray, duration: float) -> FloatArray:
@@ -167,7 +174,8 @@ class FigureEight:
     """The SIL's manoeuvre: take off, a figure-eight, land, stop.
 
     Take off to ``height``, a figure-eight ``width`` x ``width / 2`` for ``loops`` loops in
-    ``duration_s`` (its speed ramped in and out over ``ramp_s``, C2), hover, land, stop.
+    ``duration_s`` (its speed ramped in and out over ``ramp_s``, C2), hover, land, stop;
+    the vehicle heads ``yaw_deg`` throughout (from the ground on, in `plan`).
     The eight: x = (w / 2) sin(phi), y = (w / 4) sin(2 phi), and over the ramps phi turns
     so that the loops close: phi(end) = 2 pi loops.
     """
@@ -180,6 +188,7 @@ class FigureEight:
     hover_s: float = 1.0
     ramp_s: float = 2.0
     land_s: float = 2.0
+    yaw_deg: float = 0.0
 
     @property
     def eight_start(self) -> float:
@@ -234,7 +243,8 @@ class FigureEight:
         climb = _climb(t, self.height, self.takeoff_s, self.end - self.land_s, self.land_s)
         if climb is not None:   # straight up or down
             flat[:, 2] = climb
-        return Setpoint.of_flat(*flat)
+        p, v, a, j = flat
+        return Setpoint.of_flat(p, v, a, j, yaw_deg=self.yaw_deg)
 
     @staticmethod
     def _integral(tau: float) -> float:
@@ -267,6 +277,7 @@ class FigureEight:
                 for axis in range(3):
                     out[row, axis * PP_SIZE:(axis + 1) * PP_SIZE] = hermite_piece(
                         a[:, axis], b[:, axis], h)
+                out[row, 3 * PP_SIZE] = math.radians(self.yaw_deg)   # the yaw held (rad)
                 out[row, -1] = h
                 row += 1
         return out
@@ -285,7 +296,7 @@ class FigureEight:
                       Command(self.eight_start, "start_trajectory", (1.0,)),
                       Command(land_at, "land", (0.0, self.land_s))),
             window_s=(self.eight_start, self.eight_end),
-            duration_s=land_at + self.land_s + 1.0)
+            duration_s=land_at + self.land_s + 1.0, initial_yaw_deg=self.yaw_deg)
 
 
 @dataclass(frozen=True)

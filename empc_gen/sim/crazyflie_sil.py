@@ -24,6 +24,7 @@ attitude and body rates, plus Gaussian noise.
 from __future__ import annotations
 
 import importlib.util
+import math
 import shutil
 import subprocess
 import sys
@@ -191,7 +192,7 @@ def build_sil(app: Path, firmware: Path, work: Path) -> Any:
     Returns
     -------
     module
-        The cffi module: ``lib.sil_init(controller)``, ``lib.sil_tick(tick, state,
+        The cffi module: ``lib.sil_init(controller, initial)``, ``lib.sil_tick(tick, state,
         setpoint, motors)``, and its ``ffi``.
     """
     from cffi import FFI
@@ -201,7 +202,7 @@ def build_sil(app: Path, firmware: Path, work: Path) -> Any:
     harness = work / f"{name}_sil.c"
     harness.write_text(render_template("crazyflie_sil.c.j2", name=name, version=__version__))
     ffi = FFI()
-    ffi.cdef("void sil_init(int controller);\n"
+    ffi.cdef("void sil_init(int controller, const double initial[4]);\n"
              "int sil_define_trajectory(int n, const double *coefficients);\n"
              "int sil_command(double t, int kind, const double args[2]);\n"
              "void sil_tick(unsigned int tick, const double state[13], "
@@ -236,7 +237,8 @@ def load_sil(path: Path) -> Any:
 class CrazyfliePlant:
     """RotorPy's Crazyflie, one motor thrust each, the midpoint rule at 1 ms, a ground at z = 0."""
 
-    def __init__(self, position: FloatArray, *, mass_scale: float = 1.0) -> None:
+    def __init__(self, position: FloatArray, *, mass_scale: float = 1.0,
+                 yaw_rad: float = 0.0) -> None:
         try:
             from rotorpy.vehicles.crazyflie_params import quad_params
             from rotorpy.vehicles.multirotor import Multirotor
@@ -246,7 +248,8 @@ class CrazyfliePlant:
         params["mass"] = float(params["mass"]) * mass_scale
         self.mass = params["mass"]
         state = {"x": np.asarray(position, dtype=float), "v": np.zeros(3),
-                 "q": np.array([0.0, 0.0, 0.0, 1.0]), "w": np.zeros(3), "wind": np.zeros(3),
+                 "q": np.array([0.0, 0.0, np.sin(yaw_rad / 2), np.cos(yaw_rad / 2)]),
+                 "w": np.zeros(3), "wind": np.zeros(3),
                  "rotor_speeds": np.zeros(4)}
         self._multirotor = Multirotor(params, initial_state=state,
                                       control_abstraction="cmd_motor_thrusts", aero=False)
@@ -343,12 +346,14 @@ def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float
     if hold < 1 or hold * setpoint_hz * TICK_S != 1.0:
         raise EmpcError(f"setpoint_hz must divide 1000, got {setpoint_hz!r}")
     lib, ffi = module.lib, module.ffi
-    lib.sil_init(CONTROLLERS[controller])
+    yaw = (math.radians(setpoints.initial_yaw_deg) if isinstance(setpoints, HighLevelPlan)
+           else 0.0)   # the heading on the ground
+    lib.sil_init(CONTROLLERS[controller], ffi.new("double[4]", [0.0, 0.0, 0.0, yaw]))
     commands: list[Any] = []
     if isinstance(setpoints, HighLevelPlan):
         upload(module, setpoints)
         commands = sorted(setpoints.commands, key=lambda c: c.t_s)
-    plant = CrazyfliePlant(np.zeros(3), mass_scale=mass_scale)
+    plant = CrazyfliePlant(np.zeros(3), mass_scale=mass_scale, yaw_rad=yaw)
     rng = np.random.default_rng(seed)
     state_c, setpoint_c = ffi.new("double[13]"), ffi.new("double[17]")
     motors_c, seen_c, args_c = ffi.new("double[4]"), ffi.new("double[17]"), ffi.new("double[2]")
