@@ -188,13 +188,22 @@ def test_the_sil_flies_the_app_beside_the_firmware_s_mellinger(sil_module) -> No
     assert rate > 20.0                                                       # deg/s: excited
     assert np.abs(streamed[:, 13:16] - analytic[:, 13:16]).max() < 0.03 * rate
 
+    spec = parse_spec(cf_dict(), "cf")
     ff, accel = log.logged[window, 11:14], log.logged[window, 1:4]           # FLU, deg/s
     ned = accel * [1.0, -1.0, -1.0]
     yaw_ned = -np.radians(eight.yaw_deg)                                     # the law's yaw
-    twin = np.array([body_rates(a, (a - b) * 100.0, yaw_ned, 9.81)
+    twin = np.array([body_rates(a, (a - b) * spec.codegen.rate_hz, yaw_ned,
+                                spec.vehicle.gravity)
                      for a, b in zip(ned[1:], ned[:-1], strict=True)])     # FRD, rad/s
     assert np.abs(ff[1:]).max() > 5.0
     assert np.abs(ff[1:] - np.degrees(twin) * [1.0, 1.0, -1.0]).max() < 0.02 * np.abs(ff).max()
+    # the signs against the firmware's own flatness of the plan (its streamed attitude
+    # rate, body FLU): the rate PID's roll and legacy pitch (-y) follow it, smoothed
+    smooth = np.ones(15) / 15.0
+    for axis, sign in ((0, 1.0), (1, -1.0)):
+        mine = np.convolve(ff[:, axis], smooth, mode="valid")
+        plans = np.convolve(streamed[:, 13 + axis], smooth, mode="valid")
+        assert sign * np.corrcoef(mine, plans)[0, 1] > 0.8, axis
 
 
 def test_the_spec_example_is_a_valid_crazyflie_spec() -> None:

@@ -105,9 +105,11 @@ def test_recovers_lag_and_delay_through_the_csv(tmp_path: Path) -> None:
     assert "cf.ax..az" in log.source and log.commanded.shape == (2000, 3)
     fit = identify_lag(log)
     check(fit.axes, DELAY, TOLERANCE_S)
-    assert fit.accel_lag_s == tuple(round(a.lag.tau_s, 3) for a in fit.axes if a.lag)
-    assert fit.lead_s == tuple(round(a.lag_delay.tau_s + a.lag_delay.delay_s + STEP_S / 2, 3)
-                               for a in fit.axes if a.lag_delay)
+    # the block against the plant's own values: the lead is what a ramp is achieved behind
+    # (the hold's half step, the delay, the lag), the lag alone about tau + delay
+    truth = np.add(TAU, DELAY)
+    assert np.allclose(fit.lead_s, truth + STEP_S / 2, atol=SUM_TOLERANCE_S + 0.0005)
+    assert np.allclose(fit.accel_lag_s, truth, atol=2 * SUM_TOLERANCE_S + 0.0005)
 
 
 def test_jittered_cfclient_timestamps_with_lost_packets_and_a_gap(tmp_path: Path) -> None:
