@@ -42,7 +42,7 @@ from report import crazyflie as markdown
 from run_info import run_info, save_section  # bench/run_info.py
 
 from empc_gen import crazyflie, generate
-from empc_gen.identify import identify_lag, read_flight_log, write_flight_log
+from empc_gen.identify import identify_lag, read_flight_log
 from empc_gen.sim import crazyflie_sil as sil
 from empc_gen.sim.crazyflie_plan import FigureEight, PositionSteps
 
@@ -87,8 +87,7 @@ def identification(path: str, work: Path) -> dict[str, Any]:
         kwargs = {"duration_s": scenario.end + 0.5} if isinstance(scenario, PositionSteps) else {}
         log = sil.fly(module, "empc", scenario, position_noise_m=0.001,
                       velocity_noise_mps=0.005, seed=1, **kwargs)
-        csv = write_flight_log(work / f"{name.replace(' ', '_')}.csv", log.t,
-                               log.logged[:, 1:4], log.velocity, log.logged[:, 4:7])
+        csv = log.write_flight_log(work / f"{name.replace(' ', '_')}.csv", "cf")
         fit = identify_lag(read_flight_log(csv))
         out[name] = {a.axis: {"tau_s": a.lag.tau_s if a.lag else None,
                               "r2": a.lag.r2 if a.lag else None,

@@ -236,7 +236,6 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 def _sim_crazyflie(args: argparse.Namespace, target: Path) -> int:
     """``sim --plant crazyflie``: the app and the firmware's controllers on the planner's eight."""
     from empc_gen.crazyflie import find_firmware
-    from empc_gen.identify import write_flight_log
     from empc_gen.pipeline import generate
     from empc_gen.sim import crazyflie_sil as sil
     from empc_gen.sim.crazyflie_plan import FigureEight
@@ -262,10 +261,8 @@ def _sim_crazyflie(args: argparse.Namespace, target: Path) -> int:
             logs[name] = sil.fly(module, name, plan, position_noise_m=0.001,
                                  velocity_noise_mps=0.005, seed=1)
         figures, written = sil.write_report(logs, eight, staging)
-        app = logs["empc"]   # the app's log group as cfclient records it: empc-gen identify
-        written.append(write_flight_log(staging / f"{built.spec.name}_log.csv", app.t,
-                                        app.logged[:, 1:4], app.velocity, app.logged[:, 4:7],
-                                        name=built.spec.name))
+        group = built.spec.name   # the app's log group as cfclient records it: for identify
+        written.append(logs["empc"].write_flight_log(staging / f"{group}_log.csv", group))
         shutil.rmtree(staging / "sil", ignore_errors=True)
         shutil.rmtree(staging / "firmware", ignore_errors=True)
     except BaseException:

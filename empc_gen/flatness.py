@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from empc_gen.bezier import FloatArray
+from empc_gen.errors import SpecError
 
 
 def attitude(accel: FloatArray, yaw: float, mass: float, gravity: float) -> tuple[float, ...]:
@@ -168,27 +169,48 @@ class HorizontalBox:
 def horizontal_box(mass_kg: float, gravity: float, thrust_min_n: float, thrust_max_n: float,
                    max_tilt_rad: float, accel_z_min: float,
                    accel_z_max: float) -> HorizontalBox:
-    """Return `largest_horizontal_box` with the ``[vehicle]`` limit that binds it.
+    """Return the largest h whose box ``[-h, h]^2 x [z_min, z_max]`` the spec accepts.
+
+    The checks are the spec validator's on a 3-D box (`box_envelope`, non-strict, no
+    tolerance): thrust ``m |g e3 - u| <= thrust_max_n`` and ``>= thrust_min_n``, tilt
+    ``atan(|u_xy| / (g - u_z)) <= max_tilt_rad``, and zero strictly inside every range.
+
+    With ``u = (+-h, +-h, z)`` the largest thrust is at the corners with ``z = z_min``:
+    ``m sqrt(2 h^2 + (g - z_min)^2) <= T_max`` gives
+    ``h <= sqrt(((T_max / m)^2 - (g - z_min)^2) / 2)``. The largest tilt is at the corners
+    with ``z = z_max`` (the least upward thrust): ``atan(sqrt(2) h / (g - z_max)) <=
+    max_tilt`` gives ``h <= tan(max_tilt) (g - z_max) / sqrt(2)``. The least thrust is at
+    the box's point nearest ``g e3``, ``(0, 0, z_max)`` when ``z_max < g``:
+    ``m (g - z_max) >= T_min``, the same for every h. The answer is the smaller of the two
+    bounds, then moved by a few ulp onto the last float that `box_envelope`, evaluated as
+    the validator evaluates it, still accepts; a spec with ``accel_min x, y = -h`` and
+    ``accel_max x, y = h`` loads.
 
     Parameters
     ----------
-    mass_kg, gravity, thrust_min_n, thrust_max_n, max_tilt_rad : float
-        The ``[vehicle]`` fields.
+    mass_kg, gravity : float
+        m (kg) and g (m/s^2).
+    thrust_min_n, thrust_max_n : float
+        The thrust range (N).
+    max_tilt_rad : float
+        The largest tilt of the thrust from the vertical (rad, < pi / 2).
     accel_z_min, accel_z_max : float
-        The vertical range (NED, z down: -4 is 4 m/s^2 upward).
+        The vertical range (NED, z down: ``accel_z_min = -4`` is 4 m/s^2 upward).
 
     Returns
     -------
     HorizontalBox
-        The half width h and the field, ``"thrust_max_n"`` or ``"max_tilt_rad"``.
+        h (m/s^2, > 0) and the field that binds, ``"thrust_max_n"`` or ``"max_tilt_rad"``.
 
     Raises
     ------
     SpecError
-        When the vertical range alone fails a limit (see `largest_horizontal_box`).
+        When no h > 0 works, naming the limit the vertical range alone fails and by how
+        much: ``g - z_max <= 0`` (max_tilt_rad), ``m (g - z_max) < T_min`` (thrust_min_n),
+        ``m (g - z_min) >= T_max`` (thrust_max_n; equality leaves only h = 0, which the
+        spec refuses as zero must lie strictly inside), or zero not strictly inside
+        ``[z_min, z_max]``.
     """
-    from empc_gen.errors import SpecError
-
     m, g, lo, hi = mass_kg, gravity, accel_z_min, accel_z_max
     span = f"z in [{lo:g}, {hi:g}] m/s^2"
     if not lo < 0.0 < hi:  # as [mpc] accel_min/accel_max; also refuses NaN
@@ -233,51 +255,3 @@ def horizontal_box(mass_kg: float, gravity: float, thrust_min_n: float, thrust_m
         raise SpecError(f"[vehicle] {limit}: {span} leaves no horizontal box (h = {h!r})")
     return HorizontalBox(half_width_mps2=h, limit=limit)
 
-
-def largest_horizontal_box(mass_kg: float, gravity: float, thrust_min_n: float,
-                           thrust_max_n: float, max_tilt_rad: float, accel_z_min: float,
-                           accel_z_max: float) -> float:
-    """Return the largest h whose box ``[-h, h]^2 x [z_min, z_max]`` the spec accepts.
-
-    The checks are the spec validator's on a 3-D box (`box_envelope`, non-strict, no
-    tolerance): thrust ``m |g e3 - u| <= thrust_max_n`` and ``>= thrust_min_n``, tilt
-    ``atan(|u_xy| / (g - u_z)) <= max_tilt_rad``, and zero strictly inside every range.
-
-    With ``u = (+-h, +-h, z)`` the largest thrust is at the corners with ``z = z_min``:
-    ``m sqrt(2 h^2 + (g - z_min)^2) <= T_max`` gives
-    ``h <= sqrt(((T_max / m)^2 - (g - z_min)^2) / 2)``. The largest tilt is at the corners
-    with ``z = z_max`` (the least upward thrust): ``atan(sqrt(2) h / (g - z_max)) <=
-    max_tilt`` gives ``h <= tan(max_tilt) (g - z_max) / sqrt(2)``. The least thrust is at
-    the box's point nearest ``g e3``, ``(0, 0, z_max)`` when ``z_max < g``:
-    ``m (g - z_max) >= T_min``, the same for every h. The answer is the smaller of the two
-    bounds, then moved by a few ulp onto the last float that `box_envelope`, evaluated as
-    the validator evaluates it, still accepts; a spec with ``accel_min x, y = -h`` and
-    ``accel_max x, y = h`` loads.
-
-    Parameters
-    ----------
-    mass_kg, gravity : float
-        m (kg) and g (m/s^2).
-    thrust_min_n, thrust_max_n : float
-        The thrust range (N).
-    max_tilt_rad : float
-        The largest tilt of the thrust from the vertical (rad, < pi / 2).
-    accel_z_min, accel_z_max : float
-        The vertical range (NED, z down: ``accel_z_min = -4`` is 4 m/s^2 upward).
-
-    Returns
-    -------
-    float
-        h (m/s^2), > 0; `horizontal_box` also says which limit binds.
-
-    Raises
-    ------
-    SpecError
-        When no h > 0 works, naming the limit the vertical range alone fails and by how
-        much: ``g - z_max <= 0`` (max_tilt_rad), ``m (g - z_max) < T_min`` (thrust_min_n),
-        ``m (g - z_min) >= T_max`` (thrust_max_n; equality leaves only h = 0, which the
-        spec refuses as zero must lie strictly inside), or zero not strictly inside
-        ``[z_min, z_max]``.
-    """
-    return horizontal_box(mass_kg, gravity, thrust_min_n, thrust_max_n, max_tilt_rad,
-                          accel_z_min, accel_z_max).half_width_mps2

@@ -324,9 +324,9 @@ def test_largest_horizontal_box_meets_one_limit_exactly(lo: float, hi: float,
     """At h the box is within every limit and at one of them; 1e-6 wider it is beyond one."""
     import numpy as np
 
-    from empc_gen.flatness import horizontal_box, largest_horizontal_box
+    from empc_gen.flatness import horizontal_box
 
-    h = largest_horizontal_box(**CRAZYFLIE, accel_z_min=lo, accel_z_max=hi)
+    h = horizontal_box(**CRAZYFLIE, accel_z_min=lo, accel_z_max=hi).half_width_mps2
     assert horizontal_box(**CRAZYFLIE, accel_z_min=lo, accel_z_max=hi).limit == limit
     ratios = _box_limits(h, lo, hi)
     assert all(r <= 1.0 for r in ratios)
@@ -347,10 +347,10 @@ def test_largest_horizontal_box_meets_one_limit_exactly(lo: float, hi: float,
 
 
 def test_largest_horizontal_box_known_answer() -> None:
-    from empc_gen.flatness import largest_horizontal_box
+    from empc_gen.flatness import horizontal_box
 
-    assert 4.48 <= largest_horizontal_box(**CRAZYFLIE, accel_z_min=-3.4,
-                                          accel_z_max=3.0) < 4.49
+    assert 4.48 <= horizontal_box(**CRAZYFLIE, accel_z_min=-3.4,
+                                  accel_z_max=3.0).half_width_mps2 < 4.49
 
 
 def _crazyflie_with_box(tmp_path: Path, h: float) -> Path:
@@ -363,11 +363,11 @@ def _crazyflie_with_box(tmp_path: Path, h: float) -> Path:
 
 
 def test_largest_horizontal_box_is_what_load_spec_accepts(tmp_path: Path) -> None:
-    from empc_gen.flatness import largest_horizontal_box
+    from empc_gen.flatness import horizontal_box
 
     vehicle = tomllib.loads((REPO / "examples" / "crazyflie.toml").read_text())["vehicle"]
     assert {k: vehicle[k] for k in CRAZYFLIE} == CRAZYFLIE
-    h = largest_horizontal_box(**CRAZYFLIE, accel_z_min=-4.0, accel_z_max=4.0)
+    h = horizontal_box(**CRAZYFLIE, accel_z_min=-4.0, accel_z_max=4.0).half_width_mps2
     for scale in (1.0, 1 - 1e-9):
         assert load_spec(_crazyflie_with_box(tmp_path, h * scale)).mpc.accel_max[0] == h * scale
     with pytest.raises(SpecError, match=r"\[vehicle\] max_tilt_rad: the acceleration box"):
@@ -382,7 +382,7 @@ def test_largest_horizontal_box_is_what_load_spec_accepts(tmp_path: Path) -> Non
 ])
 def test_largest_horizontal_box_refuses_an_infeasible_vertical_range(
         lo: float, hi: float, message: str) -> None:
-    from empc_gen.flatness import largest_horizontal_box
+    from empc_gen.flatness import horizontal_box
 
     with pytest.raises(SpecError, match=message):
-        largest_horizontal_box(**CRAZYFLIE, accel_z_min=lo, accel_z_max=hi)
+        horizontal_box(**CRAZYFLIE, accel_z_min=lo, accel_z_max=hi)

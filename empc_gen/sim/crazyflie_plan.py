@@ -11,10 +11,13 @@ trajectory's pieces, polynomials of degree 7 (``PP_DEGREE``) as ``poly4d``.
 
 `FigureEight` is the SIL's manoeuvre: its analytic curve, and `FigureEight.plan` the same
 curve as uploaded pieces (degree-7 Hermite interpolation of position, velocity,
-acceleration and jerk at evenly spaced knots, so the pieces join C3, in at most
-`MAX_PIECES`, what the firmware's 4 KB trajectory memory holds). `Setpoint` is a setpoint
-computed here instead (the analytic stream, and the tests' scripted setpoints); its
-attitude rate is the same flatness of the jerk (`body_rates`).
+acceleration and jerk at knots evenly spaced over the ramp in, the full speed and the
+ramp out, so the pieces join C3 within each, in at most `MAX_PIECES`, what the
+firmware's 4 KB trajectory memory holds). `Setpoint` is a setpoint computed here instead
+(the analytic stream, and the tests' scripted setpoints); its attitude rate is the same
+flatness of the jerk as the planner's (`body_rates`). That is not the law's
+`empc_gen.flatness.body_rates`: the planner's body frame takes y along z_b x x_c
+(Mellinger's), eq. 5's is Z-Y-X angles at the yaw, and the two frames turn differently.
 """
 
 from __future__ import annotations
@@ -206,6 +209,11 @@ class FigureEight:
         return self.eight_end + self.hover_s + self.land_s
 
     @property
+    def window_s(self) -> tuple[float, float]:
+        """The interval the RMS error is taken over: the eight with its ramps."""
+        return self.eight_start, self.eight_end
+
+    @property
     def peak_speed_mps(self) -> float:
         """The eight's largest speed, at full rate (where it crosses itself)."""
         omega = 2 * math.pi * self.loops / self.duration_s
@@ -295,7 +303,7 @@ class FigureEight:
             commands=(Command(0.0, "takeoff", (self.height, self.takeoff_s)),
                       Command(self.eight_start, "start_trajectory", (1.0,)),
                       Command(land_at, "land", (0.0, self.land_s))),
-            window_s=(self.eight_start, self.eight_end),
+            window_s=self.window_s,
             duration_s=land_at + self.land_s + 1.0, initial_yaw_deg=self.yaw_deg)
 
 

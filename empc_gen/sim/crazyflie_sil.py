@@ -37,7 +37,7 @@ import numpy as np
 
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError, EmpcError
-from empc_gen.sim.crazyflie_plan import FigureEight, HighLevelPlan, Setpoint
+from empc_gen.sim.crazyflie_plan import MAX_PIECES, FigureEight, HighLevelPlan, Setpoint
 from empc_gen.templating import render as render_template
 from empc_gen.version import __version__
 
@@ -69,7 +69,6 @@ CONTROLLERS = {"empc": 0, "pid": 1, "mellinger": 2, "brescianini": 3, "lee": 4}
 COMMANDS = {"takeoff": 0, "start_trajectory": 1, "land": 2, "stop": 3}
 TICK_S = 0.001
 ROTOR_OF_MOTOR = (1, 2, 3, 0)   # M1..M4 -> RotorPy's r2, r3, r4, r1 (index of rotor)
-GRAVITY = 9.81
 
 
 def require_firmware(base: Path) -> Path:
@@ -312,13 +311,25 @@ class SilLog:
         err = np.linalg.norm(self.position[window] - self.reference[window], axis=1)
         return float(np.sqrt(np.mean(err**2)))
 
+    def write_flight_log(self, path: Path, name: str) -> Path:
+        """Write the app's flight as cfclient logs its group ``name`` (`empc-gen identify`).
+
+        The commanded acceleration and the disturbance estimate from the log group, the
+        plant's velocity for the estimator's (Crazyflie frame).
+        """
+        from empc_gen.identify import write_flight_log
+
+        return write_flight_log(path, self.t, self.logged[:, 1:4], self.velocity,
+                                self.logged[:, 4:7], name=name)
+
 
 def upload(module: Any, plan: HighLevelPlan) -> None:
     """Define the plan's pieces in the harness's trajectory memory (refused if too many)."""
     pieces = np.ascontiguousarray(plan.pieces, dtype=float)
     ffi = module.ffi
     if module.lib.sil_define_trajectory(len(pieces), ffi.from_buffer("double[]", pieces)) < 0:
-        raise EmpcError(f"the plan has {len(pieces)} pieces; the trajectory memory holds 31")
+        raise EmpcError(f"the plan has {len(pieces)} pieces; the trajectory memory holds "
+                        f"{MAX_PIECES}")
 
 
 def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float], Setpoint], *,
@@ -337,22 +348,21 @@ def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float
     """
     if controller not in CONTROLLERS:
         raise EmpcError(f"unknown controller {controller!r}; one of {', '.join(CONTROLLERS)}")
-    planned = isinstance(setpoints, HighLevelPlan)
+    plan = setpoints if isinstance(setpoints, HighLevelPlan) else None
+    stream = None if isinstance(setpoints, HighLevelPlan) else setpoints
     if duration_s is None:
-        if not isinstance(setpoints, HighLevelPlan):
+        if plan is None:
             raise EmpcError("fly: duration_s is needed with a setpoint function")
-        duration_s = setpoints.duration_s
+        duration_s = plan.duration_s
     hold = round(1.0 / (setpoint_hz * TICK_S))
     if hold < 1 or hold * setpoint_hz * TICK_S != 1.0:
         raise EmpcError(f"setpoint_hz must divide 1000, got {setpoint_hz!r}")
     lib, ffi = module.lib, module.ffi
-    yaw = (math.radians(setpoints.initial_yaw_deg) if isinstance(setpoints, HighLevelPlan)
-           else 0.0)   # the heading on the ground
+    yaw = math.radians(plan.initial_yaw_deg) if plan is not None else 0.0  # on the ground
     lib.sil_init(CONTROLLERS[controller], ffi.new("double[4]", [0.0, 0.0, 0.0, yaw]))
-    commands: list[Any] = []
-    if isinstance(setpoints, HighLevelPlan):
-        upload(module, setpoints)
-        commands = sorted(setpoints.commands, key=lambda c: c.t_s)
+    commands = sorted(plan.commands, key=lambda c: c.t_s) if plan is not None else []
+    if plan is not None:
+        upload(module, plan)
     plant = CrazyfliePlant(np.zeros(3), mass_scale=mass_scale, yaw_rad=yaw)
     rng = np.random.default_rng(seed)
     state_c, setpoint_c = ffi.new("double[13]"), ffi.new("double[17]")
@@ -367,14 +377,13 @@ def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float
             args_c[0:2] = [*command.args, 0.0, 0.0][:2]
             if lib.sil_command(t, COMMANDS[command.kind], args_c) != 0:
                 raise EmpcError(f"the planner refused {command.kind} at t = {t:.3f} s")
-        if not planned and tick % hold == 0:
-            assert not isinstance(setpoints, HighLevelPlan)
-            setpoint_c[0:17] = setpoints(t).values()
+        if stream is not None and tick % hold == 0:
+            setpoint_c[0:17] = stream(t).values()
         noisy_p = s["x"] + rng.normal(0.0, position_noise_m, 3) if position_noise_m else s["x"]
         noisy_v = s["v"] + rng.normal(0.0, velocity_noise_mps, 3) if velocity_noise_mps else s["v"]
         seen = np.array([*noisy_p, *noisy_v, *s["q"], *np.degrees(s["w"])])
         state_c[0:13] = list(estimate(t, seen) if estimate is not None else seen)
-        lib.sil_tick(tick, state_c, ffi.NULL if planned else setpoint_c, motors_c)
+        lib.sil_tick(tick, state_c, ffi.NULL if stream is None else setpoint_c, motors_c)
         motors = np.array(list(motors_c))
         if tick % 10 == 0:
             lib.sil_setpoint(seen_c)
@@ -405,7 +414,7 @@ def write_report(logs: dict[str, SilLog], eight: FigureEight, out: Path) -> tupl
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    window = eight.plan().window_s
+    window = eight.window_s
     figures: dict[str, Any] = {
         "scenario": {"height_m": eight.height, "width_m": eight.width, "loops": eight.loops,
                      "duration_s": eight.duration_s, "peak_speed_mps": eight.peak_speed_mps,
