@@ -38,6 +38,7 @@ THRUST_MAX_PER_MOTOR_N = 0.12    # cf2, 2.1+ propellers (0.18 with the thrust up
 THRUST_MIN_PER_MOTOR_N = 0.012817578393224994
 CF_MASS_KG = 0.029           # the firmware's own mass of a cf2 (0.0325 with the upgrade kit)
 JUMP_M = 1.0   # a position estimate moving more in one step restarts the estimator
+HL_COMMANDER_HZ = 100   # RATE_HL_COMMANDER: how often the high-level commander writes the setpoint
 SRC = "src"
 
 
@@ -52,11 +53,15 @@ class Vehicle:
 
     def summary(self, spec: Spec) -> str:
         """Return one line on the spec's vehicle against the firmware's."""
+        faster = (f"; rate_hz {spec.codegen.rate_hz:g} is above the high-level commander's "
+                  f"{HL_COMMANDER_HZ} Hz: steps between its updates see a held setpoint "
+                  f"(flies worse, docs/crazyflie.md)" if spec.codegen.rate_hz > HL_COMMANDER_HZ
+                  else "")
         return (f"crazyflie: 4 x THRUST_MAX = {self.thrust_max_n:.3g} N (cf2, 2.1+ "
                 f"propellers), hover {spec.vehicle.mass_kg * spec.vehicle.gravity:.3g} N = "
                 f"{100 * self.hover_fraction:.0f} % of it; the firmware's CF_MASS "
                 f"{self.firmware_mass_kg:g} kg (the law uses [vehicle] mass_kg = "
-                f"{spec.vehicle.mass_kg:g})")
+                f"{spec.vehicle.mass_kg:g}){faster}")
 
 
 def vehicle(spec: Spec) -> Vehicle:

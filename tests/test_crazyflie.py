@@ -271,3 +271,15 @@ def test_the_app_survives_estimator_faults_and_a_stop(sil_module) -> None:
     assert np.all(d[at["resume"]] == 0.0)     # the law was reset: its first step only records
     assert np.abs(log.position[-1] - [-1.5, 0.0, 1.0]).max() < 0.05  # it took off again
     assert np.abs(d[-1, :2]).max() < 0.1
+
+
+def test_a_rate_above_the_commanders_is_named_in_the_summary() -> None:
+    """The high-level commander writes the setpoint at 100 Hz: a faster law is told so."""
+    data = cf_dict()
+    lines = {}
+    for rate in (100, 200):
+        data["codegen"]["rate_hz"] = rate
+        spec = parse_spec(copy.deepcopy(data), "cf")
+        lines[rate] = crazyflie.vehicle(spec).summary(spec)
+    assert "high-level commander" not in lines[100]
+    assert "rate_hz 200 is above the high-level commander's 100 Hz" in lines[200]
