@@ -60,6 +60,7 @@ class Command:
     thrust: float
     quaternion: FloatArray | None = None  # 3-D builds: (w, x, y, z), world NED to body FRD
     body_rate: FloatArray | None = None   # [codegen] body_rates: (p, q, r), rad/s, body FRD
+    slack: FloatArray | None = None       # [limits]: report.limits.slacks, m or m/s
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,32 @@ class Controller:
                      if self.delay else np.zeros((0, self.n_axes)),
                      rate=np.array(list(s.rate), dtype=float) if self.has_rate else None,
                      lagged=np.array(list(s.lagged), dtype=float) if self.has_lag else None)
+
+    def set_limits(self, **bounds: tuple[Any, Any]) -> int:
+        """Return the status of ``<name>_set_limits`` (``volume=(min, max)``, ``speed=...``).
+
+        Each kind set at run time takes per-axis (min, max) arrays; kinds not given keep
+        the values the state holds now.
+        """
+        limits = self.report.limits
+        if limits is None or not limits.runtime:
+            raise BuildError("this controller has no run-time limits ([limits] runtime)")
+        unknown = set(bounds) - set(limits.runtime)
+        if unknown:
+            raise BuildError(f"not set at run time: {', '.join(sorted(unknown))}")
+        name = self.report.name
+        c_limits = self._ffi.new(f"{name}_limits_t *")
+        now = np.array(list(self._state.limits), dtype=float).reshape(
+            len(limits.runtime), self.n_axes, 2)
+        for k, kind in enumerate(limits.runtime):
+            lo, hi = bounds.get(kind, (now[k, :, 0], now[k, :, 1]))
+            setattr(c_limits, f"{kind}_min", np.asarray(lo, dtype=float).tolist())
+            setattr(c_limits, f"{kind}_max", np.asarray(hi, dtype=float).tolist())
+        return int(getattr(self._lib, f"{name}_set_limits")(self._state, c_limits))
+
+    def limits_refused(self) -> int:
+        """Return ``state.limits_refused``: refused `set_limits` calls since init."""
+        return int(self._state.limits_refused)
 
     def to_c(self, values: Any, quantity: str) -> NDArray[Any]:
         """Return values as the C type holds them (fixed point: round(x 2^q), saturated)."""
@@ -188,8 +215,10 @@ class Controller:
         fields = {name for name, _ in self._ffi.typeof(command[0]).fields}
         body_rate = (np.array(list(command.body_rate), dtype=float) if "body_rate" in fields
                      else None)
+        slack = np.array(list(command.slack), dtype=float) if "slack" in fields else None
         return Command(status=int(status), accel=accel, roll=float(roll), pitch=float(pitch),
-                       thrust=float(thrust), quaternion=quaternion, body_rate=body_rate)
+                       thrust=float(thrust), quaternion=quaternion, body_rate=body_rate,
+                       slack=slack)
 
 
 def load(directory: str | Path, *, extra_cflags: list[str] | None = None,

@@ -18,11 +18,12 @@ import numpy as np
 
 from empc_gen.errors import EmpcError, SolverInternalError
 from empc_gen.flatness import horizontal_box
-from empc_gen.formulate import MPQP, formulate
+from empc_gen.formulate import MPQP, formulate, layout
+from empc_gen.limits import UNITS, LimitKind
 from empc_gen.outdir import install_directory, require_fresh_directory, staging_directory
 from empc_gen.sim.plant import PLANTS
 from empc_gen.solution import Solution
-from empc_gen.spec import Spec, load_spec, thrust_envelope
+from empc_gen.spec import AXIS_NAMES, Spec, load_spec, thrust_envelope
 from empc_gen.templating import render
 from empc_gen.tree.empc_file import describe as describe_tree
 from empc_gen.tree.empc_file import load as load_tree
@@ -39,7 +40,7 @@ def describe(spec: Spec, mpqp: MPQP, *, matrices: bool = False,
     for the spec's vertical range, or for ``vertical`` (z_min, z_max; NED m/s^2) if given.
     """
     eig = np.linalg.eigvalsh(mpqp.H)
-    per_axis = mpqp.n_z // spec.n_axes
+    per_axis = layout(spec).n_free
     block_diagonal = all(bool(np.all(mpqp.H[a * per_axis:(a + 1) * per_axis, b * per_axis:(
         b + 1) * per_axis] == 0.0)) for a in range(spec.n_axes) for b in range(spec.n_axes)
         if a != b)
@@ -55,7 +56,41 @@ def describe(spec: Spec, mpqp: MPQP, *, matrices: bool = False,
                   check_times=", ".join(f"{t:g}" for t in spec.mpc.check_times_s),
                   eig_min=eig[0], eig_max=eig[-1], condition=eig[-1] / eig[0],
                   block_diagonal=block_diagonal, matrices=shown, envelope=envelope,
-                  horizontal=horizontal)
+                  horizontal=horizontal, limits=_limit_lines(spec))
+
+
+def _limit_lines(spec: Spec) -> list[str]:
+    """Return the ``info`` lines on ``[limits]``: the bounds, and what the speed implies.
+
+    The stopping distance from the speed limit (a run-time one: the top of its range)
+    under the acceleration box, ``v^2 / (2 a)``, and whether the stop fits in the horizon
+    (if not, a volume can be reached faster than the plan sees it coming).
+    """
+    limits = spec.limits
+    if limits is None:
+        return []
+    lines = [f"soft, penalty {limits.penalty_linear:g} s + {limits.penalty_quadratic:g} s^2 / 2"
+             f"; set at run time: {', '.join(limits.runtime) or 'none'}"]
+    horizon = spec.mpc.horizon_s
+    for kind in limits.kinds:
+        lo, hi = limits.bounds[kind]
+        for axis, name in enumerate(AXIS_NAMES[:spec.n_axes]):
+            text = f"{kind} {name}: [{lo[axis]:g}, {hi[axis]:g}] {UNITS[kind]}"
+            if kind in limits.runtime:
+                text += (f" by default, settable within [{limits.side_range(kind, False)[0]:g}, "
+                         f"{limits.side_range(kind, True)[1]:g}]")
+            if kind == LimitKind.SPEED:
+                fastest = (limits.side_range(kind, True)[1] if kind in limits.runtime
+                           else max(-lo[axis], hi[axis]))
+                brake = min(-spec.mpc.accel_min[axis], spec.mpc.accel_max[axis])
+                stop_s = fastest / brake
+                text += (f"; from {fastest:g} m/s the box ({brake:g} m/s^2) stops in "
+                         f"{stop_s:.3g} s over {fastest**2 / (2 * brake):.3g} m"
+                         + ("" if stop_s <= horizon else
+                            f" (longer than the {horizon:g} s horizon: a wall can come "
+                            f"into view too late to stop)"))
+            lines.append(text)
+    return lines
 
 
 def _horizontal_line(spec: Spec, vertical: tuple[float, float] | None) -> str | None:
@@ -147,6 +182,13 @@ def _cmd_verify(args: argparse.Namespace) -> int:
           + (f"; DAQP failed at {c.reference_failures} point(s)" if c.reference_failures
              else ""))
     print(f"coverage (facet certificate, LPs): {report.holes} hole(s)")
+    exact = report.exactness
+    if exact is not None:
+        print(f"soft limits against the hard problem at the {exact.feasible} point(s) where "
+              f"it is feasible: worst rel error {exact.worst_rel_error:.3g}, largest slack "
+              f"{exact.worst_slack:.3g} (limit 1e-08); the hard multipliers a slack relaxes "
+              f"sum to at most {exact.multiplier_sum:.4g}, penalty_linear "
+              f"{exact.penalty_linear:g}")
     print("verify: OK" if report.ok else "verify: FAILED")
     return 0 if report.ok else 1
 

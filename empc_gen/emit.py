@@ -30,9 +30,17 @@ import numpy as np
 from empc_gen import bezier, estimator, fixed
 from empc_gen.capi import C_TYPES, LIBM, STATUS_CODES
 from empc_gen.errors import BuildError
+from empc_gen.formulate import layout as formulation_layout
 from empc_gen.layout import Layout, layout, table_bytes
+from empc_gen.limits import UNITS
 from empc_gen.reference import START_MATCHED
-from empc_gen.report import ControllerReport, MultiplyAdds, ObserverReport, ThrustReport
+from empc_gen.report import (
+    ControllerReport,
+    LimitsReport,
+    MultiplyAdds,
+    ObserverReport,
+    ThrustReport,
+)
 from empc_gen.spec import AXES_3D, AXIS_NAMES, DisturbanceModel, ReferenceFit, Spec, thrust_envelope
 from empc_gen.templating import render as render_template
 from empc_gen.tree.empc_file import dumps
@@ -94,7 +102,30 @@ def controller_report(tree: SearchTree, spec: Spec, lay: Layout,
             disturbance_gain=observer.disturbance_gain, rate_gain=observer.rate_gain,
             accel_lag_s=lag.tau if lag is not None else None,
             lead_s=lag.lead_s if lag is not None and spec.vehicle.lead_s else None),
-        fixed=plan.report if plan is not None else None, thrust=_thrust_report(spec))
+        fixed=plan.report if plan is not None else None, thrust=_thrust_report(spec),
+        limits=_limits_report(spec, tree))
+
+
+def _limits_report(spec: Spec, tree: SearchTree) -> LimitsReport | None:
+    """Return what report.json says of ``[limits]`` (None without)."""
+    limits = spec.limits
+    if limits is None:
+        return None
+    at, axes = formulation_layout(spec), AXIS_NAMES[:spec.n_axes]
+    names = [f"{kind}_{side}_{a}" for kind in limits.runtime for a in axes
+             for side in ("min", "max")]
+    fixed_bounds = [f"{kind}_{side}_{a} = {limits.bounds[kind][upper][i]:g} {UNITS[kind]}"
+                    for kind in limits.kinds if kind not in limits.runtime
+                    for i, a in enumerate(axes) for upper, side in ((0, "min"), (1, "max"))]
+    cut = _limit_slice(spec)
+    return LimitsReport(
+        kinds=tuple(limits.kinds), runtime=tuple(limits.runtime),
+        slacks=tuple(f"{kind}_{a}" for a in axes for kind in limits.kinds),
+        penalty_linear=limits.penalty_linear, penalty_quadratic=limits.penalty_quadratic,
+        fixed=tuple(fixed_bounds), theta_start=at.limit_start, theta_names=tuple(names),
+        theta_lo=tuple(float(v) for v in tree.theta_lb[cut]),
+        theta_hi=tuple(float(v) for v in tree.theta_ub[cut]),
+        theta_default=tuple(float(v) for v in limits.default_theta()))
 
 
 def _lag_and_ramp_context(spec: Spec, reals: Callable[[Any], list[str]]) -> dict[str, Any]:
@@ -181,6 +212,9 @@ def render(tree: SearchTree, spec: Spec, *, plan: fixed.FixedPlan | None = None)
         "map_reduce": [matrix(R) for R, _ in lay.maps],
         "map_lift": [matrix(lift) for _, lift in lay.maps],
         "accel_lo": reals(spec.mpc.accel_min), "accel_hi": reals(spec.mpc.accel_max),
+        "limit_lo": reals(tree.theta_lb[_limit_slice(spec)]),
+        "limit_hi": reals(tree.theta_ub[_limit_slice(spec)]),
+        "limit_default": reals(spec.limits.default_theta()) if spec.limits else [],
         **_window_context(spec, real),
     }
     return Rendered(_files(tree, spec, context), report)
@@ -311,6 +345,8 @@ def spec_hash(spec: Spec) -> str:
         del fields["disturbance"]["model"]  # likewise
     if not fields["codegen"]["body_rates"]:
         del fields["codegen"]["body_rates"]  # likewise
+    if fields["limits"] is None:
+        del fields["limits"]  # likewise
     text = json.dumps(fields, sort_keys=True, default=str, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -341,6 +377,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d),
         "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),
         "n_regions": tree.n_regions, "depth": lay.depth, "n_move_rows": tree.move_rows(),
+        **_limits_context(spec, tree),
         "table_bytes": report.table_bytes_total,
         "node_plane": [str(v) for v in lay.node_plane],
         "node_left": [str(v) for v in lay.node_left],
@@ -354,6 +391,35 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "status": STATUS_CODES, "spec_hash": spec_hash(spec),
         "horizon_s": f"{spec.mpc.horizon_s:g}", **_constants(spec),
     }
+
+
+def _limit_slice(spec: Spec) -> slice:
+    """Return where the run-time limits sit in theta."""
+    at = formulation_layout(spec)
+    return slice(at.limit_start, at.d_start)
+
+
+def _limits_context(spec: Spec, tree: SearchTree) -> dict[str, Any]:
+    """Return what the templates say and do about ``[limits]`` (empty lists without)."""
+    limits, axes = spec.limits, AXIS_NAMES[:spec.n_axes]
+    if limits is None:
+        return {"limits": False, "n_slack": 0, "n_slack_rows": 0, "slack": 0,
+                "slack_list": "", "runtime": [], "n_limits": 0, "limit_start": 0,
+                "fixed_limits": [], "penalty": ("", "")}
+    at = formulation_layout(spec)
+    fixed_limits = [(f"{kind}_{side}_{a}".upper(), _si(limits.bounds[kind][upper][i]),
+                     UNITS[kind]) for kind in limits.kinds if kind not in limits.runtime
+                    for i, a in enumerate(axes)
+                    for upper, side in ((0, "min"), (1, "max"))]
+    runtime = [{"kind": str(kind), "unit": UNITS[kind],
+                "range": tuple(_si(v) for v in limits.ranges[kind])}
+               for kind in limits.runtime]
+    return {"limits": True, "n_slack": at.n_slack, "n_slack_rows": tree.slack_rows(),
+            "slack": tree.slack.start,
+            "slack_list": ", ".join(f"{kind} {a}" for a in axes for kind in limits.kinds),
+            "runtime": runtime, "n_limits": at.n_limits, "limit_start": at.limit_start,
+            "fixed_limits": fixed_limits,
+            "penalty": (_si(limits.penalty_linear), _si(limits.penalty_quadratic))}
 
 
 def _fixed_context(plan: fixed.FixedPlan, box: float | None, NAME: str) -> dict[str, Any]:

@@ -59,7 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from empc_gen.bezier import FloatArray
-from empc_gen.capi import STATUS_NONFINITE, STATUS_OK
+from empc_gen.capi import STATUS_ARGUMENT, STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK
 from empc_gen.formulate import theta_from
 from empc_gen.spec import N_AXES, DisturbanceModel, Spec
 
@@ -262,16 +262,44 @@ def predict(position: FloatArray, velocity: FloatArray, commands: FloatArray,
 
 
 def step_theta(spec: Spec, position: FloatArray, velocity: FloatArray, reference: FloatArray,
-               since: FloatArray, disturbance: FloatArray | None) -> FloatArray:
+               since: FloatArray, disturbance: FloatArray | None,
+               limits: FloatArray | None = None) -> FloatArray:
     """Return the theta ``<name>_step`` forms: eq. 30 at the measurement predicted forward.
 
     ``since`` are the commands sent since the (delayed) measurement (`since_measurement`;
     none without delay), ``disturbance`` the estimate d^ the step uses (None without
-    ``[disturbance]``), which also drives the prediction.
+    ``[disturbance]``), which also drives the prediction; ``limits`` the run-time limits
+    (the spec's defaults if None).
     """
     d = disturbance if disturbance is not None else np.zeros(spec.n_axes)
     now = predict(position, velocity, since, d, step_s(spec))
-    return theta_from(np.r_[now], reference, spec, disturbance)
+    return theta_from(np.r_[now], reference, spec, disturbance, limits)
+
+
+def checked_limits(spec: Spec, values: FloatArray) -> tuple[int, FloatArray | None]:
+    """Return (status, the run-time limits to hold) as ``<name>_set_limits`` decides them.
+
+    ``values`` in theta's order (per kind, per axis, min, max). A NaN (ERR_NONFINITE),
+    a bound outside its range (ERR_DOMAIN; an infinity on its loose side stands for the
+    range's edge) or an inverted pair (ERR_ARGUMENT) is refused: (status, None).
+    """
+    limits = spec.limits
+    assert limits is not None and limits.runtime
+    lo = np.array([limits.side_range(kind, bool(side))[0] for kind in limits.runtime
+                   for _ in range(spec.n_axes) for side in (0, 1)])
+    hi = np.array([limits.side_range(kind, bool(side))[1] for kind in limits.runtime
+                   for _ in range(spec.n_axes) for side in (0, 1)])
+    values = np.array(values, dtype=float).reshape(-1)
+    if np.any(np.isnan(values)):
+        return STATUS_NONFINITE, None
+    upper = np.arange(len(values)) % 2 == 1
+    values = np.where(upper & (values == np.inf), hi, values)
+    values = np.where(~upper & (values == -np.inf), lo, values)
+    if np.any(values < lo) or np.any(values > hi):
+        return STATUS_DOMAIN, None
+    if np.any(values[0::2] >= values[1::2]):
+        return STATUS_ARGUMENT, None
+    return STATUS_OK, values
 
 
 @dataclass(frozen=True)
@@ -343,6 +371,8 @@ class StepLogic:
         self.delay = spec.codegen.measurement_delay_ticks
         self.state = self._fresh()
         self.theta: FloatArray | None = None  # the last theta formed
+        self.limits = self._default_limits()   # the run-time limits (theta's order)
+        self.limits_refused = 0
 
     def _fresh(self) -> StepState:
         n = self.spec.n_axes
@@ -350,9 +380,24 @@ class StepLogic:
                          earlier=np.zeros((self.delay, n)), rate=np.zeros(n),
                          lagged=np.zeros(n))
 
+    def _default_limits(self) -> FloatArray | None:
+        limits = self.spec.limits
+        return limits.default_theta() if limits is not None and limits.runtime else None
+
     def init(self) -> None:
-        """``<name>_init``: forget everything."""
+        """``<name>_init``: forget everything; the run-time limits back to the spec's."""
         self.state = self._fresh()
+        self.limits = self._default_limits()
+        self.limits_refused = 0
+
+    def set_limits(self, values: FloatArray) -> int:
+        """``<name>_set_limits`` with the bounds in theta's order; returns the status."""
+        status, held = checked_limits(self.spec, values)
+        if held is None:
+            self.limits_refused += 1
+            return status
+        self.limits = held
+        return status
 
     def step(self, position: FloatArray, velocity: FloatArray, yaw: float,
              reference: FloatArray) -> tuple[int, FloatArray]:
@@ -363,7 +408,7 @@ class StepLogic:
                            self.state.since_measurement(),
                            None if estimate is None or self.gains is None
                            else theta_disturbance(estimate.disturbance, estimate.rate,
-                                                  self.gains, self.lag))
+                                                  self.gains, self.lag), self.limits)
         self.theta = theta
         hover = np.zeros(self.spec.n_axes)
         status, u = (self.first_move(theta) if np.isfinite(yaw)

@@ -29,9 +29,66 @@ from scipy.linalg import solve_triangular
 from empc_gen import bezier
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import FormulationError
+from empc_gen.limits import UNITS, LimitKind
 from empc_gen.spec import AXIS_NAMES, Spec
 
 N_KNOWN = 2  # control points per axis fixed by the initial position and velocity (eq. 30)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Where each part of theta and z sits (module docstring).
+
+    theta = [Lam0 (n_axes (m + 1)), Lam1 (n_axes 2), run-time limits (n_limits), d (n_d)];
+    z = [Lam2 (n_axes (n - 1)), slacks (n_slack: per axis, one per kind of `[limits]`)].
+    """
+
+    n_axes: int
+    n_ref: int
+    n_free: int
+    n_limits: int
+    n_d: int
+    n_slack: int
+
+    @property
+    def known(self) -> int:
+        """Return where Lam1 starts in theta."""
+        return self.n_axes * self.n_ref
+
+    @property
+    def limit_start(self) -> int:
+        """Return where the run-time limits start in theta."""
+        return self.known + self.n_axes * N_KNOWN
+
+    @property
+    def d_start(self) -> int:
+        """Return where the disturbance estimate starts in theta."""
+        return self.limit_start + self.n_limits
+
+    @property
+    def n_theta(self) -> int:
+        """Return theta's size."""
+        return self.d_start + self.n_d
+
+    @property
+    def n_lambda(self) -> int:
+        """Return how many entries of z are control points (the rest are slacks)."""
+        return self.n_axes * self.n_free
+
+    @property
+    def n_z(self) -> int:
+        """Return z's size."""
+        return self.n_lambda + self.n_slack
+
+
+def layout(spec: Spec) -> Layout:
+    """Return the spec's theta and z layout."""
+    limits, n_axes = spec.limits, spec.n_axes
+    n_limits = 2 * n_axes * len(limits.runtime) if limits is not None else 0
+    n_slack = n_axes * len(limits.kinds) if limits is not None else 0
+    return Layout(n_axes=n_axes, n_ref=spec.mpc.reference_degree + 1,
+                  n_free=spec.mpc.degree + 1 - N_KNOWN, n_limits=n_limits,
+                  n_d=n_axes if spec.disturbance is not None else 0, n_slack=n_slack)
 
 
 def _frozen(array: FloatArray) -> FloatArray:
@@ -165,7 +222,8 @@ def _known_system(degree: int, horizon_s: float) -> FloatArray:
 
 
 def theta_from(state: FloatArray, reference_points: FloatArray, spec: Spec,
-               disturbance: FloatArray | None = None) -> FloatArray:
+               disturbance: FloatArray | None = None,
+               limits: FloatArray | None = None) -> FloatArray:
     """Build theta from the initial state and the reference control points of the horizon.
 
     Parameters
@@ -180,12 +238,15 @@ def theta_from(state: FloatArray, reference_points: FloatArray, spec: Spec,
     disturbance : array_like, shape (n_axes,), optional
         The disturbance estimate ``[dx, dy(, dz)]`` (m/s^2), appended when the spec has
         ``[disturbance]`` (zero if not given).
+    limits : array_like, optional
+        The run-time limits (`empc_gen.limits.Limits.runtime_theta`), with ``[limits]
+        runtime``; the spec's defaults if not given.
 
     Returns
     -------
-    ndarray, shape (n_axes (m + 3),), or (n_axes (m + 4),) with ``[disturbance]``
+    ndarray, shape (n_theta,)
         ``[Lam0_x, Lam0_y, (Lam0_z), lam_x0, lam_x1, lam_y0, lam_y1, (lam_z0, lam_z1),
-        (dx, dy, (dz))]``.
+        (run-time limits), (dx, dy, (dz))]``.
     """
     mpc, n_axes = spec.mpc, spec.n_axes
     state = np.asarray(state, dtype=float).reshape(-1)
@@ -199,10 +260,14 @@ def theta_from(state: FloatArray, reference_points: FloatArray, spec: Spec,
             f"got {ref.size}")
     known = [known_points(state[axis], state[n_axes + axis], mpc.degree, mpc.horizon_s)
              for axis in range(n_axes)]
-    if spec.disturbance is None:
-        return np.concatenate([ref, *known])
-    d = np.zeros(n_axes) if disturbance is None else np.asarray(disturbance, dtype=float)
-    return np.concatenate([ref, *known, d.reshape(n_axes)])
+    parts = [ref, *known]
+    if spec.limits is not None and spec.limits.runtime:
+        parts.append(spec.limits.default_theta() if limits is None
+                     else np.asarray(limits, dtype=float).reshape(layout(spec).n_limits))
+    if spec.disturbance is not None:
+        d = np.zeros(n_axes) if disturbance is None else np.asarray(disturbance, dtype=float)
+        parts.append(d.reshape(n_axes))
+    return np.concatenate(parts)
 
 
 def split_theta(theta: FloatArray, spec: Spec) -> tuple[FloatArray, FloatArray]:
@@ -217,7 +282,8 @@ def split_theta(theta: FloatArray, spec: Spec) -> tuple[FloatArray, FloatArray]:
 def control_points(theta: FloatArray, z: FloatArray, spec: Spec) -> FloatArray:
     """Return the full control points ``[Lam1 | Lam2]`` per axis, shape (n_axes, n + 1)."""
     _, lam1 = split_theta(theta, spec)
-    lam2 = np.asarray(z, dtype=float).reshape(spec.n_axes, spec.mpc.degree + 1 - N_KNOWN)
+    at = layout(spec)
+    lam2 = np.asarray(z, dtype=float)[:at.n_lambda].reshape(spec.n_axes, at.n_free)
     return np.hstack([lam1, lam2])
 
 
@@ -283,7 +349,7 @@ def first_move_rows(spec: Spec, n_z: int, n_theta: int) -> tuple[FloatArray, Flo
         known = n_axes * n_ref + axis * N_KNOWN
         W_t[axis, known:known + N_KNOWN] = row[:N_KNOWN]
         if spec.disturbance is not None:
-            W_t[axis, n_axes * (n_ref + N_KNOWN) + axis] = -1.0
+            W_t[axis, layout(spec).d_start + axis] = -1.0
     return W_z, W_t
 
 
@@ -340,6 +406,137 @@ def relative_domain_rows(spec: Spec) -> tuple[FloatArray, FloatArray]:
     return np.array(rows), np.full(len(rows), bound)
 
 
+def motion_point_rows(spec: Spec, kind: LimitKind) -> FloatArray:
+    """Return the control points a limit bounds, as rows over one axis' lam (n + 1 wide).
+
+    The volume: the points of x, ``lam_2 .. lam_n``. The speed: the points of x',
+    ``n / T (lam_{k+1} - lam_k)``, k = 1 .. n - 1 (x' is a degree n - 1 Bezier). The
+    points fixed by the state are left out (`empc_gen.limits`).
+    """
+    n, T = spec.mpc.degree, spec.mpc.horizon_s
+    if kind == LimitKind.VOLUME:
+        return np.eye(n + 1)[N_KNOWN:]
+    rows = np.zeros((n - 1, n + 1))
+    for k in range(1, n):
+        rows[k - 1, k:k + 2] = np.array([-1.0, 1.0]) * n / T
+    return rows
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """Constraint rows being collected: ``A z <= b + B theta``, each named."""
+
+    A: list[FloatArray] = field(default_factory=list)
+    b: list[float] = field(default_factory=list)
+    B: list[FloatArray] = field(default_factory=list)
+    names: list[str] = field(default_factory=list)
+
+    def add(self, a_row: FloatArray, b_value: float, b_row: FloatArray, name: str) -> None:
+        self.A.append(a_row)
+        self.b.append(b_value)
+        self.B.append(b_row)
+        self.names.append(name)
+
+
+def _acceleration_rows(spec: Spec, at: Layout, rows: _Rows) -> None:
+    """Add the acceleration bounds (eq. 27-28, 37-40): upper at every time, then lower."""
+    mpc, axes = spec.mpc, AXIS_NAMES[:at.n_axes]
+    accel, labels = constraint_rows(spec)
+    for sign, bound in ((1.0, mpc.accel_max), (-1.0, mpc.accel_min)):
+        for i, label in enumerate(labels):
+            for axis in range(at.n_axes):
+                a_row, b_row = np.zeros(at.n_z), np.zeros(at.n_theta)
+                a_row[axis * at.n_free:(axis + 1) * at.n_free] = sign * accel[i, N_KNOWN:]
+                known = at.known + axis * N_KNOWN
+                b_row[known:known + N_KNOWN] = -sign * accel[i, :N_KNOWN]
+                if at.n_d:
+                    b_row[at.d_start + axis] = sign
+                command = f"a{axes[axis]}({label})" + (f" - d{axes[axis]}" if at.n_d else "")
+                rows.add(a_row, sign * bound[axis], b_row,
+                         f"{command} {'<=' if sign > 0 else '>='} {bound[axis]:g}")
+
+
+def _motion_rows(spec: Spec, at: Layout, rows: _Rows) -> None:
+    """Add the soft limits of ``[limits]``: per axis and kind, the rows, then s >= 0.
+
+    ``sign * point - s <= bound`` for both sides of every bounded point, the bound in b
+    (fixed) or in B (a run-time parameter); the slack column ``n_lambda + axis * kinds +
+    kind``. See `empc_gen.limits`.
+    """
+    limits = spec.limits
+    if limits is None:
+        return
+    axes = AXIS_NAMES[:at.n_axes]
+    for axis in range(at.n_axes):
+        for k, kind in enumerate(limits.kinds):
+            slack = at.n_lambda + axis * len(limits.kinds) + k
+            symbol = {LimitKind.VOLUME: axes[axis], LimitKind.SPEED: "v" + axes[axis]}[kind]
+            points = motion_point_rows(spec, kind)
+            first = 1 if kind == LimitKind.SPEED else N_KNOWN
+            for upper in (True, False):
+                sign = 1.0 if upper else -1.0
+                side = "max" if upper else "min"
+                for i, point in enumerate(points):
+                    a_row, b_row = np.zeros(at.n_z), np.zeros(at.n_theta)
+                    a_row[axis * at.n_free:(axis + 1) * at.n_free] = sign * point[N_KNOWN:]
+                    a_row[slack] = -1.0
+                    known = at.known + axis * N_KNOWN
+                    b_row[known:known + N_KNOWN] = -sign * point[:N_KNOWN]
+                    bound = 0.0
+                    if kind in limits.runtime:
+                        column = (at.limit_start + 2 * at.n_axes * limits.runtime.index(kind)
+                                  + 2 * axis + int(upper))
+                        b_row[column] = sign
+                        label = f"{kind}_{side}_{axes[axis]}"
+                    else:
+                        value = limits.bounds[kind][int(upper)][axis]
+                        bound = sign * value
+                        label = f"{value:g}"
+                    rows.add(a_row, bound, b_row,
+                             f"{symbol}(c{first + i}) - s_{kind}_{axes[axis]} "
+                             f"{'<=' if upper else '>='} {label} {UNITS[kind]}")
+            a_row = np.zeros(at.n_z)
+            a_row[slack] = -1.0
+            rows.add(a_row, 0.0, np.zeros(at.n_theta), f"s_{kind}_{axes[axis]} >= 0")
+
+
+def _theta_box(spec: Spec, at: Layout) -> tuple[FloatArray, FloatArray, list[str]]:
+    """Return theta's box and names: the theta box, the limits' ranges, d's bound."""
+    axes = AXIS_NAMES[:at.n_axes]
+    box = spec.domain.theta_box
+    names = ([f"Lam0_{a}{k}" for a in axes for k in range(at.n_ref)]
+             + [f"lam_{a}{k}" for a in axes for k in range(N_KNOWN)])
+    lb = [-box] * len(names)
+    ub = [box] * len(names)
+    if spec.limits is not None:
+        for kind in spec.limits.runtime:
+            for a in axes:
+                for upper in (False, True):
+                    lo, hi = spec.limits.side_range(kind, upper)
+                    names.append(f"{kind}_{'max' if upper else 'min'}_{a}")
+                    lb.append(lo)
+                    ub.append(hi)
+    if spec.disturbance is not None:
+        names += [f"d{a}" for a in axes]
+        lb += [-b for b in spec.disturbance.bound_mps2]
+        ub += list(spec.disturbance.bound_mps2)
+    return np.array(lb), np.array(ub), names
+
+
+def _domain_rows(spec: Spec, at: Layout) -> tuple[FloatArray, FloatArray]:
+    """Return ``D theta <= d``: the relative box, and ``min <= max`` of a run-time volume."""
+    D, d = relative_domain_rows(spec)
+    D = np.hstack([D, np.zeros((len(d), at.n_limits + at.n_d))])
+    if spec.limits is not None and LimitKind.VOLUME in spec.limits.runtime:
+        start = at.limit_start + 2 * at.n_axes * spec.limits.runtime.index(LimitKind.VOLUME)
+        rows = np.zeros((at.n_axes, at.n_theta))
+        for axis in range(at.n_axes):
+            rows[axis, start + 2 * axis] = 1.0       # volume_min - volume_max <= 0
+            rows[axis, start + 2 * axis + 1] = -1.0
+        D, d = np.vstack([D, rows]), np.concatenate([d, np.zeros(at.n_axes)])
+    return D, d
+
+
 def formulate(spec: Spec) -> MPQP:
     """Return the paper's mpQP (eq. 36) for a spec.
 
@@ -353,60 +550,38 @@ def formulate(spec: Spec) -> MPQP:
     MPQP
         In the paper's coordinates; for the paper's case theta in R^12, z in R^6 and
         20 constraints (all upper bounds at the s check points, x then y, then all lower).
+        With ``[limits]`` z ends with the slacks and the rows with the soft limits.
     """
-    mpc, n_axes = spec.mpc, spec.n_axes
-    axes = AXIS_NAMES[:n_axes]
-    n, m = mpc.degree, mpc.reference_degree
-    n_free, n_ref = n + 1 - N_KNOWN, m + 1
-    n_z, n_theta = n_axes * n_free, n_axes * (n_ref + N_KNOWN)
-    H = np.zeros((n_z, n_z))
-    F = np.zeros((n_z, n_theta))
-    for axis in range(n_axes):
+    at = layout(spec)
+    axes = AXIS_NAMES[:at.n_axes]
+    H = np.zeros((at.n_z, at.n_z))
+    F = np.zeros((at.n_z, at.n_theta))
+    f = np.zeros(at.n_z)
+    for axis in range(at.n_axes):
         cost = axis_cost(spec, axis)
-        zs = slice(axis * n_free, (axis + 1) * n_free)
-        ref_cols = slice(axis * n_ref, (axis + 1) * n_ref)
-        known_cols = slice(n_axes * n_ref + axis * N_KNOWN, n_axes * n_ref + (axis + 1) * N_KNOWN)
+        zs = slice(axis * at.n_free, (axis + 1) * at.n_free)
+        ref_cols = slice(axis * at.n_ref, (axis + 1) * at.n_ref)
+        known_cols = slice(at.known + axis * N_KNOWN, at.known + (axis + 1) * N_KNOWN)
         H[zs, zs] = 2.0 * cost.H[N_KNOWN:, N_KNOWN:]               # 2 H22
         F[zs, ref_cols] = -2.0 * cost.F[:, N_KNOWN:].T              # -2 F2^T Lam0
         F[zs, known_cols] = 2.0 * cost.H[N_KNOWN:, :N_KNOWN]        # 2 H21 Lam1
-
     # With [disturbance], theta ends with d = [dx, dy]: x'' = u + d, and the bounds hold
     # the command u = x'' - d, so d enters the constraints only (eq. 36 otherwise).
-    n_d = n_axes if spec.disturbance is not None else 0
-    if n_d:
-        F = np.hstack([F, np.zeros((n_z, n_d))])
-    accel, labels = constraint_rows(spec)
-    rows_A, rows_b, rows_B, names = [], [], [], []
-    for sign, bound in ((1.0, mpc.accel_max), (-1.0, mpc.accel_min)):
-        for i, label in enumerate(labels):
-            for axis in range(n_axes):
-                a_row = np.zeros(n_z)
-                b_row = np.zeros(n_theta + n_d)
-                a_row[axis * n_free:(axis + 1) * n_free] = sign * accel[i, N_KNOWN:]
-                known = n_axes * n_ref + axis * N_KNOWN
-                b_row[known:known + N_KNOWN] = -sign * accel[i, :N_KNOWN]
-                if n_d:
-                    b_row[n_theta + axis] = sign
-                rows_A.append(a_row)
-                rows_B.append(b_row)
-                rows_b.append(sign * bound[axis])
-                command = f"a{axes[axis]}({label})" + (f" - d{axes[axis]}" if n_d else "")
-                names.append(f"{command} {'<=' if sign > 0 else '>='} {bound[axis]:g}")
-    box = spec.domain.theta_box
-    D, d = relative_domain_rows(spec)
-    theta_names = ([f"Lam0_{a}{k}" for a in axes for k in range(n_ref)]
-                   + [f"lam_{a}{k}" for a in axes for k in range(N_KNOWN)])
-    lb, ub = np.full(n_theta, -box), np.full(n_theta, box)
-    if spec.disturbance is not None:
-        theta_names += [f"d{a}" for a in axes]
-        bound_d = np.array(spec.disturbance.bound_mps2)
-        lb, ub = np.concatenate([lb, -bound_d]), np.concatenate([ub, bound_d])
-        D = np.hstack([D, np.zeros((len(d), n_d))])
-    z_names = [f"lam_{a}{k}" for a in axes for k in range(N_KNOWN, n + 1)]
-    mpqp = MPQP(H=H, f=np.zeros(n_z), F=F, A=np.array(rows_A), b=np.array(rows_b),
-                B=np.array(rows_B), theta_lb=lb, theta_ub=ub, D=D, d=d,
+    rows = _Rows()
+    _acceleration_rows(spec, at, rows)
+    z_names = [f"lam_{a}{k}" for a in axes for k in range(N_KNOWN, spec.mpc.degree + 1)]
+    if spec.limits is not None:
+        slacks = slice(at.n_lambda, at.n_z)
+        H[slacks, slacks] = spec.limits.penalty_quadratic * np.eye(at.n_slack)
+        f[slacks] = spec.limits.penalty_linear
+        z_names += [f"s_{kind}_{a}" for a in axes for kind in spec.limits.kinds]
+        _motion_rows(spec, at, rows)
+    lb, ub, theta_names = _theta_box(spec, at)
+    D, d = _domain_rows(spec, at)
+    mpqp = MPQP(H=H, f=f, F=F, A=np.array(rows.A), b=np.array(rows.b),
+                B=np.array(rows.B), theta_lb=lb, theta_ub=ub, D=D, d=d,
                 theta_names=tuple(theta_names), z_names=tuple(z_names),
-                constraint_names=tuple(names))
+                constraint_names=tuple(rows.names))
     eigenvalues = np.linalg.eigvalsh(mpqp.H)
     if eigenvalues[0] <= 1e-12 * max(1.0, eigenvalues[-1]):
         raise FormulationError(

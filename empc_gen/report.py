@@ -457,6 +457,29 @@ class ThrustReport:
     box_tilt_rad: float
 
 
+@dataclass(frozen=True)
+class LimitsReport:
+    """A build's ``[limits]``: the soft limits the law holds and what sets them.
+
+    ``slacks`` names ``command.slack`` in order (m for a volume, m/s for a speed). The
+    run-time bounds are theta[``theta_start`` ..] in ``theta_names`` order, each within
+    ``[theta_lo, theta_hi]``, ``theta_default`` after ``<name>_init``; ``fixed`` says the
+    bounds fixed in the spec, one per entry (``speed_max_x = 2 m/s``).
+    """
+
+    kinds: tuple[str, ...]
+    runtime: tuple[str, ...]
+    slacks: tuple[str, ...]
+    penalty_linear: float
+    penalty_quadratic: float
+    fixed: tuple[str, ...]
+    theta_start: int
+    theta_names: tuple[str, ...]
+    theta_lo: tuple[float, ...]
+    theta_hi: tuple[float, ...]
+    theta_default: tuple[float, ...]
+
+
 # ------------------------------------------------------------------------- the whole report
 
 
@@ -466,7 +489,7 @@ class ControllerReport:
 
     ``fixed`` is set for ``real = "fixed"`` builds, ``target`` once the build was
     measured for a target (`empc_gen.pipeline.generate` always measures it), ``thrust``
-    for 3-D builds (a 2-D build's report.json is as it was).
+    for 3-D builds (a 2-D build's report.json is as it was), ``limits`` with ``[limits]``.
     """
 
     name: str
@@ -496,6 +519,7 @@ class ControllerReport:
     fixed: FixedReport | None = None
     target: TargetReport | None = None
     thrust: ThrustReport | None = None
+    limits: LimitsReport | None = None
 
     @property
     def n_axes(self) -> int:

@@ -6,7 +6,6 @@ single message that names the file, the field (as ``[section] key``) and the val
 
 from __future__ import annotations
 
-import math
 import re
 import tomllib
 from dataclasses import dataclass
@@ -16,6 +15,11 @@ from typing import Any
 
 from empc_gen.errors import SpecError
 from empc_gen.flatness import ThrustEnvelope, box_envelope
+from empc_gen.limits import Limits, parse_limits
+from empc_gen.spec_table import AXES_3D as AXES_3D  # re-exported: every stage reads them here
+from empc_gen.spec_table import AXIS_NAMES as AXIS_NAMES
+from empc_gen.spec_table import N_AXES as N_AXES
+from empc_gen.spec_table import Table as _Table
 
 
 class RealType(StrEnum):
@@ -81,9 +85,6 @@ _C_HEADERS = frozenset({
     "time", "uchar", "wchar", "wctype",
 })
 MAX_THETA_BOX_M = 1e5    # beyond ~100 km the QP oracle's and the LPs' conditioning fail
-N_AXES = 2  # the paper's outputs y = [x, y]
-AXES_3D = 3  # with the altitude in the law: y = [x, y, z] (NED, z down)
-AXIS_NAMES = "xyz"
 
 
 @dataclass(frozen=True)
@@ -304,6 +305,7 @@ class Spec:
     source: str = "<spec>"
     solver: SolverSpec = SolverSpec()
     disturbance: Disturbance | None = None
+    limits: Limits | None = None
 
     @property
     def n_axes(self) -> int:
@@ -311,100 +313,6 @@ class Spec:
         return self.mpc.n_axes
 
 
-class _Table:
-    """One TOML table being read: remembers which keys were used to refuse unknown ones."""
-
-    def __init__(self, data: dict[str, Any], section: str, source: str) -> None:
-        self.data = data
-        self.section = section
-        self.source = source
-        self.used: set[str] = set()
-
-    def where(self, key: str) -> str:
-        return f"[{self.section}] {key}" if self.section else key
-
-    def fail(self, key: str, problem: str) -> SpecError:
-        return SpecError(f"{self.source}: {self.where(key)}: {problem}")
-
-    def raw(self, key: str) -> Any:
-        self.used.add(key)
-        if key not in self.data:
-            return _MISSING
-        return self.data[key]
-
-    def required(self, key: str) -> Any:
-        value = self.raw(key)
-        if value is _MISSING:
-            raise self.fail(key, "missing (required field)")
-        return value
-
-    def number(self, key: str, *, positive: bool = False, maximum: float | None = None,
-               why: str = "", minimum: float | None = None, why_min: str = "") -> float:
-        value = self.required(key)
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(key, f"expected a number, got {value!r}")
-        number = float(value)
-        if not math.isfinite(number):
-            raise self.fail(key, f"must be finite, got {value!r}")
-        if positive and number <= 0.0:
-            raise self.fail(key, f"must be > 0, got {value!r}")
-        if maximum is not None and number > maximum:
-            raise self.fail(key, f"must be <= {maximum:g} ({why}), got {value!r}")
-        if minimum is not None and number < minimum:
-            raise self.fail(key, f"must be >= {minimum:g} ({why_min}), got {value!r}")
-        return number
-
-    def integer(self, key: str, *, minimum: int, why: str, maximum: int = 12,
-                why_max: str = "the monomial form of eq. 9 loses accuracy beyond") -> int:
-        value = self.required(key)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(key, f"expected an integer, got {value!r}")
-        if value < minimum:
-            raise self.fail(key, f"must be >= {minimum} ({why}), got {value!r}")
-        if value > maximum:
-            raise self.fail(key, f"must be <= {maximum} ({why_max}), got {value!r}")
-        return value
-
-    def axes(self, key: str, *, positive: bool = False, count: int | None = None,
-             why: str = "") -> tuple[float, ...]:
-        """Read a per-axis list: 2 numbers (x, y) or 3 (x, y, z); ``count`` (``why``) if given."""
-        value = self.required(key)
-        wanted = (f"{count} numbers ({', '.join(AXIS_NAMES[:count])}){why}" if count is not None
-                  else f"{N_AXES} numbers (x, y) or {AXES_3D} (x, y, z)")
-        if not isinstance(value, list):
-            raise self.fail(key, f"expected a list of {wanted}, got {value!r}")
-        if len(value) not in ((count,) if count is not None else (N_AXES, AXES_3D)):
-            raise self.fail(key, f"expected {wanted}, got {len(value)}: {value!r}")
-        out = []
-        for item in value:
-            if isinstance(item, bool) or not isinstance(item, int | float):
-                raise self.fail(key, f"expected numbers, got {item!r} in {value!r}")
-            if not math.isfinite(float(item)):
-                raise self.fail(key, f"must be finite, got {value!r}")
-            if positive and item <= 0:
-                raise self.fail(key, f"every entry must be > 0, got {value!r}")
-            out.append(float(item))
-        return tuple(out)
-
-    def string(self, key: str) -> str:
-        value = self.required(key)
-        if not isinstance(value, str):
-            raise self.fail(key, f"expected a string, got {value!r}")
-        return value
-
-    def table(self, key: str) -> _Table:
-        value = self.required(key)
-        if not isinstance(value, dict):
-            raise self.fail(key, f"expected a table [{key}], got {value!r}")
-        return _Table(value, key, self.source)
-
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            raise self.fail(unknown[0], f"unknown field (value {self.data[unknown[0]]!r})")
-
-
-_MISSING = object()
 
 
 def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
@@ -450,10 +358,16 @@ def parse_spec(data: dict[str, Any], source: str = "<spec>") -> Spec:
                                 f"\"fixed\" (its error bound is derived for the constant "
                                 f"estimator without lag); use float32 or float64")
     solver = _solver(top.table("solver")) if "solver" in top.data else SolverSpec()
+    limits = (parse_limits(top.table("limits"), mpc.n_axes, domain.theta_box)
+              if "limits" in top.data else None)
+    if limits is not None and codegen.real == RealType.FIXED:
+        raise SpecError(f"{source}: [limits] is not available with [codegen] real = \"fixed\" "
+                        f"(no derived error bound for the slack rows yet); use float32 or "
+                        f"float64")
     top.raw("scenario")  # the flight scenario, validated by empc_gen.sim.scenario
     top.finish()
     return Spec(name=name, vehicle=vehicle, mpc=mpc, domain=domain, codegen=codegen,
-                source=source, solver=solver, disturbance=disturbance)
+                source=source, solver=solver, disturbance=disturbance, limits=limits)
 
 
 def _mpc(mt: _Table) -> MPCSpec:

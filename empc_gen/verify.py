@@ -8,6 +8,11 @@ exact to rounding, not an interior-point approximation), and compared with
 `Solution.evaluate`. Coverage is the facet certificate of
 `empc_gen.coverage.facet_holes`, run afresh on the solution's regions per distinct block,
 and no sampled point may lie inside two regions. `empc_gen.sweep` uses the same checks.
+
+With ``[limits]`` the same points check the penalty's exactness (`soft_exactness`): where
+the hard problem (the limits without slacks) is feasible, DAQP solves it and the soft law
+must equal it, with every slack 0; the hard problem's multipliers say how close the
+penalty came to its bound.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from scipy.optimize import nnls
 from empc_gen.bezier import FloatArray
 from empc_gen.coverage import facet_holes
 from empc_gen.errors import SolverError
-from empc_gen.formulate import MPQP, theta_from
+from empc_gen.formulate import MPQP, layout, theta_from
 from empc_gen.oracle import ClarabelQP
 from empc_gen.solution import Solution
 from empc_gen.spec import Spec
@@ -180,11 +185,15 @@ def _relative_samples(spec: Spec, mpqp: MPQP, count: int,
     n, m = spec.mpc.degree, spec.mpc.reference_degree
     box, rel = spec.domain.theta_box, spec.domain.relative_box
     assert rel is not None
-    known = rng.uniform(-box, box, size=(count, 2, 2))              # lam0, lam1 per axis
+    n_axes = spec.n_axes
+    known = rng.uniform(-box, box, size=(count, n_axes, 2))         # lam0, lam1 per axis
     ramp = n * np.arange(m + 1) / max(m, 1)                          # eq. 30: v T = n (lam1 - lam0)
     path = known[:, :, :1] + ramp[None, None, :] * (known[:, :, 1:] - known[:, :, :1])
-    ref = path + rng.uniform(-rel, rel, size=(count, 2, m + 1))
-    return np.hstack([ref.reshape(count, -1), known.reshape(count, -1)])
+    ref = path + rng.uniform(-rel, rel, size=(count, n_axes, m + 1))
+    rest = slice(layout(spec).limit_start, mpqp.n_theta)             # limits and d: uniform
+    tail = rng.uniform(mpqp.theta_lb[rest], mpqp.theta_ub[rest],
+                       size=(count, rest.stop - rest.start))
+    return np.hstack([ref.reshape(count, -1), known.reshape(count, -1), tail])
 
 
 def realistic_thetas(spec: Spec, mpqp: MPQP, count: int,
@@ -208,13 +217,100 @@ def realistic_thetas(spec: Spec, mpqp: MPQP, count: int,
         ramp = np.arange(m + 1) / max(m, 1) * T
         ref = (position[:, None] + velocity[:, None] * ramp[None, :]
                + rng.normal(scale=offset, size=(n_axes, m + 1)))
-        theta = theta_from(np.concatenate([position, velocity]), ref, spec)
+        theta = theta_from(np.concatenate([position, velocity]), ref, spec,
+                           limits=_realistic_limits(spec, position, rng))
         if mpqp.in_domain(theta):
             out.append(theta)
             if len(out) == count:
                 return np.array(out)
     raise SolverError(f"could not sample {count} realistic points in the domain (only "
                       f"{len(out)} of {1000 * count} tries landed in it)")
+
+
+def _realistic_limits(spec: Spec, position: FloatArray,
+                      rng: np.random.Generator) -> FloatArray | None:
+    """Return run-time limits near a vehicle (None without any).
+
+    A volume of 0.4-6 m per side, its centre within about 2 m of the vehicle (often not
+    around it), and speed limits anywhere in their range.
+    """
+    limits = spec.limits
+    if limits is None or not limits.runtime:
+        return None
+    bounds = {}
+    for kind in limits.runtime:
+        lo, hi = limits.ranges[kind]
+        if kind == "volume":
+            centre = position + rng.normal(scale=2.0, size=len(position))
+            half = rng.uniform(0.2, 3.0, size=len(position))
+            bounds[str(kind)] = (np.clip(centre - half, lo, hi), np.clip(centre + half, lo, hi))
+        else:
+            bounds[str(kind)] = (-rng.uniform(lo, hi, size=len(position)),
+                                 rng.uniform(lo, hi, size=len(position)))
+    return limits.runtime_theta(**bounds)
+
+
+@dataclass(frozen=True)
+class Exactness:
+    """The soft law against the hard problem (`soft_exactness`).
+
+    Attributes
+    ----------
+    feasible : int
+        Sampled points where the hard problem is feasible (and DAQP solved it).
+    worst_rel_error : float
+        ``max |z_soft - z_hard| / max(1, |z_hard|)`` over them (control points only).
+    worst_slack : float
+        The largest slack of the soft law at them (0 when exact).
+    multiplier_sum : float
+        The largest, over them and over the slacks, of the summed hard multipliers of
+        the rows one slack relaxes: the penalty is exact where penalty_linear exceeds it.
+    penalty_linear : float
+    """
+
+    feasible: int
+    worst_rel_error: float
+    worst_slack: float
+    multiplier_sum: float
+    penalty_linear: float
+
+    @property
+    def ok(self) -> bool:
+        """Return whether the soft law is the hard one at every feasible point (1e-8)."""
+        return self.worst_rel_error <= 1e-8 and self.worst_slack <= 1e-8
+
+
+def soft_exactness(spec: Spec, solution: Solution, thetas: FloatArray) -> Exactness | None:
+    """Compare the soft law with the hard problem where that is feasible (None without limits).
+
+    The hard problem drops the slacks: the same rows with ``s = 0``, the ``s >= 0`` rows
+    left out, solved by DAQP (its infeasibility flag says where it has no solution).
+    """
+    if spec.limits is None:
+        return None
+    p, at = solution.mpqp, layout(spec)
+    lam = slice(0, at.n_lambda)
+    rows = [r for r in range(p.n_constraints) if np.any(p.A[r, lam])]
+    relaxed = [np.flatnonzero(p.A[rows, at.n_lambda + s] != 0) for s in range(at.n_slack)]
+    A, b, B = p.A[np.ix_(rows, range(at.n_lambda))], p.b[rows], p.B[rows]
+    H, F = p.H[lam, lam], p.F[lam]
+    feasible, worst_rel, worst_slack, multipliers = 0, 0.0, 0.0, 0.0
+    for theta in thetas:
+        z_hard, _, flag, info = daqp.solve(np.array(H), F @ theta, np.array(A), b + B @ theta,
+                                           np.full(len(rows), -1e30),
+                                           np.zeros(len(rows), dtype=np.intc))
+        z = solution.evaluate(theta)
+        if flag != 1 or z is None:
+            continue
+        feasible += 1
+        z_hard = np.asarray(z_hard)
+        err = float(np.abs(z[lam] - z_hard).max())
+        worst_rel = max(worst_rel, err / max(1.0, float(np.abs(z_hard).max())))
+        worst_slack = max(worst_slack, float(np.max(z[at.n_lambda:], initial=0.0)))
+        dual = np.abs(np.asarray(info["lam"]))
+        multipliers = max(multipliers, max(float(dual[i].sum()) for i in relaxed))
+    return Exactness(feasible=feasible, worst_rel_error=worst_rel, worst_slack=worst_slack,
+                     multiplier_sum=multipliers, penalty_linear=spec.limits.penalty_linear)
 
 
 @dataclass(frozen=True)
@@ -281,13 +377,14 @@ class Report:
     comparison: Comparison
     holes: int
     regions: int
+    exactness: Exactness | None = None
 
     @property
     def ok(self) -> bool:
-        """Return whether every check passed (located, 1e-8, no overlap, no hole)."""
+        """Return whether every check passed (located, 1e-8, no overlap, no hole, exact)."""
         c = self.comparison
         return (c.not_located == 0 and c.worst_rel_error <= 1e-8 and c.overlaps == 0
-                and self.holes == 0)
+                and self.holes == 0 and (self.exactness is None or self.exactness.ok))
 
 
 def verify(spec: Spec, solution: Solution, count: int, seed: int = 0) -> Report:
@@ -297,4 +394,5 @@ def verify(spec: Spec, solution: Solution, count: int, seed: int = 0) -> Report:
     thetas = np.vstack([uniform_thetas(mpqp, count, rng, spec),
                         realistic_thetas(spec, mpqp, count, rng)])
     return Report(comparison=compare(solution, thetas), holes=holes(solution),
-                  regions=solution.n_regions)
+                  regions=solution.n_regions,
+                  exactness=soft_exactness(spec, solution, thetas))

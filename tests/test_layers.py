@@ -18,7 +18,8 @@ from conftest import REPO
 # docs/development.md, "Module map": the top-level module or package of each layer.
 LAYERS = (
     ("errors", "version", "capi", "bezier", "flatness", "templating", "outdir"),
-    ("spec", "reference", "formulate", "structure", "polytope", "region", "coverage",
+    ("spec_table", "limits", "spec", "reference", "formulate", "structure", "polytope",
+     "region", "coverage",
      "solution", "oracle", "explicit", "verify", "estimator", "identify"),
     ("tree", "layout", "fixed", "report"),
     ("emit", "toolchain", "mcu", "crazyflie", "pipeline", "build"),

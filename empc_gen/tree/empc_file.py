@@ -23,7 +23,8 @@ from empc_gen.spec import AXES_3D, N_AXES, Outputs
 from empc_gen.tree.model import BlockMap, SearchTree, Table
 
 MAGIC = b"EMPC"
-FORMAT_VERSION = 2  # 2 (empc-gen 0.2): theta may end with d, header key n_disturbance
+FORMAT_VERSION = 2  # 2 (empc-gen 0.2): theta may end with d, header key n_disturbance;
+# a header key n_slack (the slacks of [limits]) when there are any, 0 when absent
 _PREFIX = struct.Struct("<4sHHI")  # magic, version, reserved, header length
 
 
@@ -54,6 +55,7 @@ def dumps(tree: SearchTree) -> bytes:
         "n_regions": tree.n_regions, "n_disturbance": tree.n_disturbance,
         "depths": [t.depth for t in tree.tables],
         "block_tables": [b.table for b in tree.blocks], "arrays": index,
+        **({"n_slack": tree.n_slack} if tree.n_slack else {}),
     }, sort_keys=True, separators=(",", ":")).encode()
     body = _PREFIX.pack(MAGIC, FORMAT_VERSION, 0, len(header)) + header + bytes(payload)
     return body + struct.pack("<I", zlib.crc32(body))
@@ -121,7 +123,8 @@ def loads(blob: bytes, source: str = "<bytes>") -> SearchTree:
                           theta_ub=arrays["theta_ub"], D=arrays["D"], d=arrays["d"],
                           tables=tables, blocks=blocks, accel_lo=arrays["accel_lo"],
                           accel_hi=arrays["accel_hi"], n_regions=int(header["n_regions"]),
-                          n_disturbance=int(header["n_disturbance"]))
+                          n_disturbance=int(header["n_disturbance"]),
+                          n_slack=int(header.get("n_slack", 0)))
         if tree.n_axes not in (N_AXES, AXES_3D) or tree.n_disturbance not in (
                 0, tree.n_axes) or (tree.n_theta - 2 * tree.n_axes
                                     - tree.n_disturbance) % tree.n_axes:
@@ -140,8 +143,9 @@ def _check(tree: SearchTree, bad: Any) -> None:
     if (tree.theta_lb.shape != (n,) or tree.theta_ub.shape != (n,) or tree.D.ndim != 2
             or tree.D.shape != (len(tree.d), n) or tree.d.ndim != 1
             or tree.accel_lo.shape != (tree.n_axes,) or tree.accel_hi.shape != (tree.n_axes,)
+            or not 0 <= tree.n_slack <= tree.n_z or tree.n_slack % tree.n_axes
             or tree.n_out != (tree.n_z + tree.n_axes if tree.outputs == "full"
-                              else tree.n_axes)):
+                              else tree.n_slack + tree.n_axes)):
         raise bad("inconsistent dimensions")
     for i, t in enumerate(tree.tables):
         n_nodes = len(t.node_plane)

@@ -26,7 +26,7 @@ import numpy as np
 
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError, TreeError
-from empc_gen.formulate import first_move_rows
+from empc_gen.formulate import first_move_rows, layout
 from empc_gen.layout import law_bytes, node_bytes
 from empc_gen.region import DOMAIN, KEY_DIGITS, law_key
 from empc_gen.solution import Solution
@@ -50,13 +50,20 @@ def _plane_key(a: FloatArray, b: float) -> tuple[tuple[float, ...], FloatArray, 
 
 def _output_rows(solution: Solution, spec: Spec,
                  outputs: Outputs) -> tuple[FloatArray, FloatArray]:
-    """Return (W_z, W_theta): out = W_z z + W_theta theta in the paper's coordinates."""
+    """Return (W_z, W_theta): out = W_z z + W_theta theta in the paper's coordinates.
+
+    Full: z (Lambda2, then the slacks of ``[limits]``), then the first move; first move:
+    the slacks, then the first move. Either way the slacks sit just before the move.
+    """
     mpqp = solution.mpqp
     W_z, W_t = first_move_rows(spec, mpqp.n_z, mpqp.n_theta)
     if outputs == "full":
         return (np.vstack([np.eye(mpqp.n_z), W_z]),
                 np.vstack([np.zeros((mpqp.n_z, mpqp.n_theta)), W_t]))
-    return W_z, W_t
+    n_slack = layout(spec).n_slack
+    slacks = np.eye(mpqp.n_z)[mpqp.n_z - n_slack:]
+    return (np.vstack([slacks, W_z]),
+            np.vstack([np.zeros((n_slack, mpqp.n_theta)), W_t]))
 
 
 def _block_laws(solution: Solution, spec: Spec) -> Iterator[
@@ -142,8 +149,10 @@ def build_tree(solution: Solution, spec: Spec, *,
     n_out = _output_rows(solution, spec, outputs)[0].shape[0]
     accel_lo, accel_hi = np.array(spec.mpc.accel_min), np.array(spec.mpc.accel_max)
     lo, hi = np.full(n_out, -np.inf), np.full(n_out, np.inf)
+    n_slack = layout(spec).n_slack
     if outputs == "first_move":  # saturated regions become clamps of a moving law
-        lo, hi = accel_lo, accel_hi
+        lo[n_slack:], hi[n_slack:] = accel_lo, accel_hi
+        lo[:n_slack] = 0.0        # slacks: clamped at 0 (C and Python alike)
     tables: list[Table] = []
     blocks: list[BlockMap] = []
     for block, table_index, rows, laws, lift in _block_laws(solution, spec):
@@ -163,7 +172,8 @@ def build_tree(solution: Solution, spec: Spec, *,
                       D=np.array(mpqp.D), d=np.array(mpqp.d), tables=tuple(tables),
                       blocks=tuple(blocks), accel_lo=accel_lo, accel_hi=accel_hi,
                       n_regions=solution.n_regions,
-                      n_disturbance=spec.n_axes if spec.disturbance is not None else 0)
+                      n_disturbance=spec.n_axes if spec.disturbance is not None else 0,
+                      n_slack=n_slack)
 
 
 def _relabel_saturated(laws: list[int], unique: list[FloatArray], vertices: list[FloatArray],

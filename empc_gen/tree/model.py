@@ -141,8 +141,8 @@ class SearchTree:
     Attributes
     ----------
     outputs : Outputs
-        "full" (out = [z, first move]: Lambda2, then the acceleration at t = 0 per axis) or
-        "first_move" (out = the first move only).
+        "full" (out = [z, first move]: Lambda2 and the slacks, then the acceleration at
+        t = 0 per axis) or "first_move" (out = [slacks, first move]).
     n_theta, n_z, n_out : int
     theta_lb, theta_ub : ndarray
         The parameter box; ``D theta <= d`` are further domain rows.
@@ -155,6 +155,9 @@ class SearchTree:
     n_disturbance : int
         n_axes where theta ends with the disturbance estimate (dx, dy(, dz)) and the first
         move is ``x''(0) - d``; 0 for the paper's theta.
+    n_slack : int
+        The slacks of ``[limits]`` (n_axes per kind), the outputs just before the first
+        move; clamped at 0 like the move at its bounds (0 without limits).
     The first move has its own law rows in every build: it is translation and ramp
     invariant, so it is computed from the reduced parameters without the cancellation
     that forming it from absolute control points would cost in float32.
@@ -174,6 +177,7 @@ class SearchTree:
     accel_hi: FloatArray
     n_regions: int
     n_disturbance: int = 0
+    n_slack: int = 0
 
     @property
     def n_axes(self) -> int:
@@ -183,8 +187,13 @@ class SearchTree:
     @property
     def move(self) -> slice:
         """Where the first move (n_axes values) sits in ``out``."""
-        start = self.n_z if self.outputs == "full" else 0
+        start = self.n_z if self.outputs == "full" else self.n_slack
         return slice(start, start + self.n_axes)
+
+    @property
+    def slack(self) -> slice:
+        """Where the slacks of ``[limits]`` sit in ``out`` (just before the first move)."""
+        return slice(self.move.start - self.n_slack, self.move.start)
 
     @property
     def depth(self) -> int:
@@ -216,6 +225,20 @@ class SearchTree:
                             f"{sorted(counts)}")
         return int(counts.pop())
 
+    def slack_rows(self) -> int:
+        """Return how many rows of each block's law hold slacks (just before the move rows)."""
+        counts = set()
+        move = self.move_rows()
+        for b in self.blocks:
+            rows = [self.slack.start <= int(o) < self.slack.stop for o in b.out_index]
+            count = sum(rows)
+            if not all(rows[len(rows) - move - count:len(rows) - move]):
+                raise TreeError("each block's slack rows must come just before its first move")
+            counts.add(count)
+        if len(counts) != 1:
+            raise TreeError(f"blocks hold different numbers of slack rows: {sorted(counts)}")
+        return int(counts.pop())
+
     def in_domain(self, theta: FloatArray) -> bool:
         """Return whether theta is inside the box and the domain rows."""
         return bool(np.all(theta >= self.theta_lb) and np.all(theta <= self.theta_ub)
@@ -236,6 +259,7 @@ class SearchTree:
             law = table.laws[table.leaf(rho)]
             out[block.out_index] = law[:, :-1] @ rho + law[:, -1] + block.lift @ theta_b
         out[self.move] = np.clip(out[self.move], self.accel_lo, self.accel_hi)
+        out[self.slack] = np.maximum(out[self.slack], 0.0)
         return STATUS_OK, out
 
     def rounding_bound(self, theta: FloatArray, unit_roundoff: float) -> FloatArray:

@@ -1,0 +1,263 @@
+"""[limits]: the spec, the rows against Bezier identities, the soft law against the hard QP
+solved independently, and the C's run-time bounds against the Python twin."""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+import pytest
+from scipy.special import comb
+
+from empc_gen import generate
+from empc_gen.build import load
+from empc_gen.capi import STATUS_ARGUMENT, STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK
+from empc_gen.errors import SpecError
+from empc_gen.estimator import StepLogic
+from empc_gen.formulate import N_KNOWN, formulate, layout, theta_from
+from empc_gen.pipeline import solve_spec
+from empc_gen.spec import Spec, parse_spec
+from empc_gen.tree.empc_file import dumps, loads
+from empc_gen.verify import realistic_thetas, soft_exactness, uniform_thetas
+
+SMALL = """
+name = "lim"
+[vehicle]
+mass_kg = 1.0
+gravity = 9.81
+[mpc]
+horizon_s = 2.0
+degree = 3
+reference_degree = 1
+acceleration_cost = "deviation"
+constraints = "hull"
+P = [2.0, 2.0]
+Q = [4.0, 4.0]
+R = [1.0, 1.0]
+accel_min = [-3.0, -3.0]
+accel_max = [3.0, 3.0]
+[domain]
+theta_box = 20.0
+relative_box = 3.0
+[codegen]
+real = "float64"
+rate_hz = 50
+[limits]
+speed_mps = [1.5, 1.0]
+volume_min_m = [-2.0, -1.0]
+volume_max_m = [2.0, 1.0]
+runtime = ["volume"]
+volume_range_m = 5.0
+"""
+
+
+def bernstein_matrix(degree: int, tau: np.ndarray) -> np.ndarray:
+    """Rows of Bernstein basis values at tau in [0, 1] (the textbook formula)."""
+    k = np.arange(degree + 1)
+    tau = np.asarray(tau, dtype=float)[:, None]
+    return np.asarray(comb(degree, k) * tau**k * (1 - tau) ** (degree - k))
+
+
+def small(**limits: Any) -> dict[str, Any]:
+    data = tomllib.loads(SMALL)
+    data["limits"].update(limits)
+    return data
+
+
+def spec_of(data: dict[str, Any]) -> Spec:
+    return parse_spec(copy.deepcopy(data), source="small.toml")
+
+
+@pytest.fixture(scope="module")
+def small_spec() -> Spec:
+    return spec_of(small())
+
+
+@pytest.mark.parametrize(("change", "field"), [
+    ({"volume_max_m": [2.0, -1.0]}, "volume_max_m"),          # inverted on y
+    ({"speed_mps": [1.5, 0.0]}, "speed_mps"),                  # zero speed
+    ({"runtime": ["wall"]}, "runtime"),
+    ({"speed_up_mps": 1.0}, "speed_up_mps"),                   # needs three axes
+    ({"volume_range_m": 1.5}, "volume_min_m"),                 # default outside the range
+    ({"volume_range_m": 50.0}, "volume_range_m"),              # beyond the theta box
+    ({"penalty_linear": -1.0}, "penalty_linear"),
+    ({"speed_range_mps": [1.0, 2.0]}, "speed_range_mps"),      # speed is not run-time
+])
+def test_bad_limits_name_the_field(change: dict[str, Any], field: str) -> None:
+    with pytest.raises(SpecError, match=rf"small.toml: \[limits\] {field}"):
+        spec_of(small(**change))
+
+
+def test_half_a_volume_and_fixed_point_are_refused() -> None:
+    data = small()
+    del data["limits"]["volume_max_m"]
+    data["limits"]["runtime"] = []
+    with pytest.raises(SpecError, match=r"\[limits\] volume_max_m: missing"):
+        spec_of(data)
+    data = small()
+    data["codegen"]["real"] = "fixed"
+    with pytest.raises(SpecError, match=r"\[limits\] is not available with \[codegen\] real"):
+        spec_of(data)
+
+
+def test_rows_bound_the_bezier_derivative_and_positions(small_spec: Spec) -> None:
+    """Each speed row is a control point of x' (checked against a finite difference of
+    the Bernstein curve), each volume row a control point of x; the slack enters once."""
+    spec, mpqp, at = small_spec, formulate(small_spec), layout(small_spec)
+    n, T = spec.mpc.degree, spec.mpc.horizon_s
+    rng = np.random.default_rng(1)
+    theta = uniform_thetas(mpqp, 1, rng, spec)[0]
+    z = np.r_[rng.normal(size=at.n_lambda), np.zeros(at.n_slack)]
+    times = np.linspace(0.0, 1.0, 7)
+    for axis in range(2):
+        lam = np.r_[theta[at.known + 2 * axis:at.known + 2 * axis + N_KNOWN],
+                    z[axis * at.n_free:(axis + 1) * at.n_free]]
+        h = 1e-6
+        curve = bernstein_matrix(n, np.r_[times + h, times - h]) @ lam
+        velocity = (curve[:len(times)] - curve[len(times):]) / (2 * h * T)
+        derivative_points = n / T * np.diff(lam)
+        np.testing.assert_allclose(bernstein_matrix(n - 1, times) @ derivative_points,
+                                   velocity, atol=1e-6)
+        # the speed rows' values are derivative_points[1:], the volume rows' lam[2:]
+        state_only = theta.copy()
+        state_only[at.limit_start:at.d_start] = 0.0     # the run-time bounds apart
+        lhs = mpqp.A @ z - mpqp.B @ state_only
+        names = mpqp.constraint_names
+        speed = [lhs[i] for i, s in enumerate(names) if s.startswith(f"v{'xy'[axis]}(")
+                 and "<=" in s]
+        volume = [lhs[i] for i, s in enumerate(names)
+                  if s.startswith(f"{'xy'[axis]}(c") and "<=" in s]
+        np.testing.assert_allclose(speed, derivative_points[1:], atol=1e-12)
+        np.testing.assert_allclose(volume, lam[2:], atol=1e-12)
+    slack_columns = mpqp.A[:, at.n_lambda:]
+    assert set(np.unique(slack_columns)) == {-1.0, 0.0}
+    assert np.all(np.count_nonzero(slack_columns, axis=1) <= 1)
+
+
+def _hard_qp(spec: Spec, theta: np.ndarray) -> np.ndarray | None:
+    """The hard problem written from the Bezier identities, solved by cvxpy (Clarabel)."""
+    base = dict(tomllib.loads(SMALL))
+    del base["limits"]
+    plain = parse_spec(base)                 # the same MPC without limits
+    mpqp, at = formulate(plain), layout(spec)
+    n, T = spec.mpc.degree, spec.mpc.horizon_s
+    lam1 = theta[at.known:at.limit_start].reshape(2, N_KNOWN)
+    volume = theta[at.limit_start:at.d_start].reshape(2, 2)
+    core = np.r_[theta[:at.known], lam1.ravel()]
+    z = cp.Variable(at.n_lambda)
+    rows = [mpqp.A @ z <= mpqp.b + mpqp.B @ core]
+    speed = spec.limits.bounds["speed"][1] if spec.limits else ()
+    for axis in range(2):
+        lam = cp.hstack([lam1[axis], z[axis * at.n_free:(axis + 1) * at.n_free]])
+        velocity = n / T * (lam[2:] - lam[1:-1])
+        rows += [cp.abs(velocity) <= speed[axis], lam[2:] >= volume[axis, 0],
+                 lam[2:] <= volume[axis, 1]]
+    problem = cp.Problem(cp.Minimize(0.5 * cp.quad_form(z, mpqp.H)
+                                     + (mpqp.F @ core) @ z), rows)
+    problem.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11,
+                  tol_ktratio=1e-9)
+    return None if problem.status != "optimal" else np.asarray(z.value)
+
+
+def test_soft_law_is_the_hard_one_where_that_is_feasible(small_spec: Spec) -> None:
+    spec = small_spec
+    solution = solve_spec(spec)
+    mpqp, at = solution.mpqp, layout(spec)
+    rng = np.random.default_rng(3)
+    feasible = 0
+    for _ in range(400):
+        position, velocity = rng.uniform(-2, 2, 2), rng.uniform(-1, 1, 2)
+        ref = position[:, None] + rng.normal(scale=1.0, size=(2, 2))
+        volume = spec.limits.runtime_theta(volume=(position - rng.uniform(0.1, 2, 2),
+                                                   position + rng.uniform(0.1, 2, 2)))
+        theta = theta_from(np.r_[position, velocity], ref, spec, limits=volume)
+        if not mpqp.in_domain(theta):
+            continue
+        z = solution.evaluate(theta)
+        assert z is not None
+        hard = _hard_qp(spec, theta)
+        if hard is None:
+            assert np.max(z[at.n_lambda:]) > 1e-7    # soft where the hard one has no answer
+            continue
+        feasible += 1
+        np.testing.assert_allclose(z[:at.n_lambda], hard, atol=1e-6)   # Clarabel, tight
+        assert np.max(z[at.n_lambda:]) <= 1e-8
+    assert feasible >= 50
+    exact = soft_exactness(spec, solution, realistic_thetas(spec, mpqp, 300, rng))
+    assert exact is not None and exact.ok and exact.feasible > 0
+    assert exact.multiplier_sum < spec.limits.penalty_linear
+
+
+def test_a_penalty_below_the_multipliers_is_caught() -> None:
+    """With the linear weight far below the hard multipliers, the soft law leaves the hard
+    one where that is feasible, and the exactness check says so."""
+    spec = spec_of(small(penalty_linear=0.01, penalty_quadratic=0.01))
+    solution = solve_spec(spec)
+    rng = np.random.default_rng(4)
+    exact = soft_exactness(spec, solution, realistic_thetas(spec, solution.mpqp, 400, rng))
+    assert exact is not None and exact.feasible > 0
+    assert not exact.ok and exact.multiplier_sum > 0.01
+
+
+def test_c_step_and_set_limits_match_the_twin(small_spec: Spec, tmp_path: Any) -> None:
+    spec = small_spec
+    built = generate(spec, tmp_path / "out")
+    tree = loads(dumps(built.tree))
+    assert tree.n_slack == 4 and tree.slack == built.tree.slack
+    controller = load(built.directory)
+    twin = StepLogic(spec, tree.first_move)
+    rng = np.random.default_rng(5)
+    for tick in range(200):
+        if tick % 40 == 0:
+            centre = rng.uniform(-2, 2, 2)
+            half = rng.uniform(0.2, 1.5, 2)
+            bounds = (centre - half, centre + half)
+            assert controller.set_limits(volume=bounds) == twin.set_limits(
+                spec.limits.runtime_theta(volume=bounds)) == STATUS_OK
+        position, velocity = rng.uniform(-3, 3, 2), rng.uniform(-2, 2, 2)
+        reference = (position[:, None] + rng.normal(size=(2, 2))).ravel()
+        command = controller.step(position, velocity, 0.0, reference)
+        status, accel = twin.step(position, velocity, 0.0, reference)
+        assert command.status == status
+        np.testing.assert_allclose(command.accel, accel, atol=1e-9)
+        _, out = tree.evaluate(twin.theta)
+        np.testing.assert_allclose(command.slack, out[tree.slack], atol=1e-9)
+        assert np.all(command.slack >= 0.0)
+    # a vehicle 3 m outside the volume, at rest: a defined answer. The speed limit (1.5 m/s,
+    # a point of x' is n / T (lam2 - lam1)) holds lam2 >= lam1 - T / n 1.5 = 3, and leaving
+    # it costs more than it saves, so the volume's slack is lam2 - 1 = 2 m.
+    controller.set_limits(volume=(np.array([-1.0, -1.0]), np.array([1.0, 1.0])))
+    command = controller.step([4.0, 0.0], [0.0, 0.0], 0.0, [4.0, 4.0, 0.0, 0.0])
+    assert command.status == STATUS_OK and command.accel[0] < 0.0
+    assert command.slack[0] == pytest.approx(2.0, abs=1e-9)     # volume x, in metres
+    assert command.slack[1] == pytest.approx(0.0, abs=1e-9)     # speed x
+    assert command.slack[2] == 0.0                                # volume y: inside
+
+
+@pytest.mark.parametrize(("volume", "status"), [
+    (([np.nan, -1.0], [1.0, 1.0]), STATUS_NONFINITE),
+    (([-1.0, -1.0], [6.0, 1.0]), STATUS_DOMAIN),               # beyond volume_range_m
+    (([1.0, -1.0], [-1.0, 1.0]), STATUS_ARGUMENT),              # inverted
+    (([0.5, -1.0], [0.5, 1.0]), STATUS_ARGUMENT),               # empty
+    (([-np.inf, -1.0], [np.inf, 1.0]), STATUS_OK),              # loose: the range's edge
+    (([np.inf, -1.0], [1.0, 1.0]), STATUS_DOMAIN),              # +inf is no minimum
+])
+def test_hostile_limits(small_spec: Spec, tmp_path: Any, volume: Any, status: int) -> None:
+    built = generate(small_spec, tmp_path / "out")
+    controller = load(built.directory)
+    twin = StepLogic(small_spec, built.tree.first_move)
+    before = np.array(list(controller._state.limits))
+    lo, hi = (np.array(v, dtype=float) for v in volume)
+    assert controller.set_limits(volume=(lo, hi)) == status
+    assert twin.set_limits(small_spec.limits.runtime_theta(volume=(lo, hi))) == status
+    after = np.array(list(controller._state.limits))
+    if status == STATUS_OK:
+        assert after[0] == -5.0 and after[1] == 5.0           # x: the range's edges
+        assert controller.limits_refused() == 0
+    else:
+        np.testing.assert_array_equal(after, before)
+        assert controller.limits_refused() == twin.limits_refused == 1
+    np.testing.assert_array_equal(after, twin.limits)
