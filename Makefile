@@ -55,6 +55,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/three_d.py
 	$(BIN)/python bench/crazyflie.py
 	$(BIN)/python bench/limits.py
+	$(BIN)/python bench/crazyflie_limits.py
 	$(BIN)/python bench/online_host.py
 	$(BIN)/python bench/cortex_m.py
 	$(BIN)/python bench/report.py

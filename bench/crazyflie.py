@@ -141,6 +141,27 @@ def glue_inputs() -> list[Any]:
     return rows
 
 
+def image_sizes(base: Path, app: Path, work: Path) -> dict[str, dict[str, int]]:
+    """Build cf2 with an app and with the firmware's out-of-tree example; their sizes."""
+    stock = work / "stock"
+    if not stock.exists():
+        shutil.copytree(base / "examples" / "app_out_of_tree_controller", stock)
+        makefile = stock / "Makefile"
+        text = makefile.read_text().replace("CRAZYFLIE_BASE := ../..",
+                                            "CRAZYFLIE_BASE ?= ../..")
+        # $(PWD) is the caller's directory under a subprocess: the app's own, as ours has
+        text = text.replace("OOT_CONFIG := $(PWD)/app-config",
+                            "OOT := $(CURDIR)\nOOT_CONFIG := $(CURDIR)/app-config")
+        makefile.write_text(text)
+    images = {"stock": crazyflie.build_firmware(stock, base),
+              "app": crazyflie.build_firmware(app, base)}
+    sizes = {k: {"flash_bytes": v.flash_bytes, "ram_bytes": v.ram_bytes}
+             for k, v in images.items()}
+    sizes["added"] = {key: sizes["app"][key] - sizes["stock"][key]
+                      for key in ("flash_bytes", "ram_bytes")}
+    return sizes
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -206,22 +227,9 @@ def main() -> int:
                 for axis, v in axes.items()))
         section["flights"] = rows
         if not args.no_image and shutil.which("arm-none-eabi-gcc"):
-            stock = work / "stock"
-            shutil.copytree(base / "examples" / "app_out_of_tree_controller", stock)
-            makefile = stock / "Makefile"
-            text = makefile.read_text().replace("CRAZYFLIE_BASE := ../..",
-                                                "CRAZYFLIE_BASE ?= ../..")
-            # $(PWD) is the caller's directory under a subprocess: the app's own, as ours has
-            text = text.replace("OOT_CONFIG := $(PWD)/app-config",
-                                "OOT := $(CURDIR)\nOOT_CONFIG := $(CURDIR)/app-config")
-            makefile.write_text(text)
-            images = {"stock": crazyflie.build_firmware(stock, base),
-                      "app": crazyflie.build_firmware(work / "app", base)}
-            section["image"] = {k: {"flash_bytes": v.flash_bytes, "ram_bytes": v.ram_bytes}
-                                for k, v in images.items()}
-            flash = images["app"].flash_bytes - images["stock"].flash_bytes
-            ram = images["app"].ram_bytes - images["stock"].ram_bytes
-            section["image"]["added"] = {"flash_bytes": flash, "ram_bytes": ram}
+            section["image"] = image_sizes(base, work / "app", work)
+            flash = section["image"]["added"]["flash_bytes"]
+            ram = section["image"]["added"]["ram_bytes"]
             print(f"image: +{flash} B flash (<= 16384: {'met' if flash <= 16384 else 'MISSED'}), "
                   f"+{ram} B RAM (<= 1024: {'met' if ram <= 1024 else 'MISSED'}) over the "
                   f"firmware's out-of-tree example")

@@ -213,6 +213,11 @@ def _cmd_build(args: argparse.Namespace) -> int:
           f"depth {info.depth}; tables {info.table_bytes_total} bytes ({spec.codegen.real}, "
           f"outputs {spec.codegen.outputs}); worst case {info.worst_case_multiply_adds.step}"
           f" multiply-adds per step")
+    if info.limits is not None:
+        print(f"limits: {', '.join(info.limits.kinds)} (soft, penalty "
+              f"{info.limits.penalty_linear:g}), set at run time: "
+              f"{', '.join(info.limits.runtime) or 'none'} ({info.name}_set_limits); "
+              f"command.slack: {', '.join(info.limits.slacks)}")
     if built.sizes is not None:
         counted = built.instructions
         worst = (f", worst case {counted.step_worst} instructions per step"

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from empc_gen.errors import BuildError, SpecError
+from empc_gen.limits import LimitKind
 from empc_gen.spec import AXES_3D, RealType, Spec
 from empc_gen.templating import render as render_template
 from empc_gen.version import __version__
@@ -99,6 +100,14 @@ def check_spec(spec: Spec) -> None:
         raise SpecError(f"{source}: [mpc] reference_degree: the Crazyflie target extrapolates "
                         f"the setpoint's acceleration over the horizon, which needs degree >= 2, "
                         f"got {spec.mpc.reference_degree}")
+    limits = spec.limits
+    if limits is not None and "speed" in limits.runtime:
+        low, high = limits.bounds[LimitKind.SPEED]
+        if len({*high, *(-v for v in low)}) != 1:
+            raise SpecError(f"{source}: [limits] speed_mps: the Crazyflie app sets the speed "
+                            f"limit by one parameter for every axis (maxSpeed, as colAv's); "
+                            f"give one value on every axis, without speed_up_mps or "
+                            f"speed_down_mps, got {tuple(high)}")
     cf = vehicle(spec)
     if spec.vehicle.thrust_max_n is not None and spec.vehicle.thrust_max_n > cf.thrust_max_n:
         raise SpecError(f"{source}: [vehicle] thrust_max_n: {spec.vehicle.thrust_max_n:g} N is "
@@ -148,9 +157,42 @@ def _context(spec: Spec) -> dict[str, Any]:
         "accel_weight": [f"{float(w) + 0.0!r}f" for w in accel_weight],
         "jump_m": f"{JUMP_M!r}f", "motors": MOTORS, "disturbance": spec.disturbance is not None,
         "body_rates": spec.codegen.body_rates,
-        "setpoint_lead": _setpoint_lead(spec),
+        "setpoint_lead": _setpoint_lead(spec), **_limits_context(spec),
         "sources": [f"{spec.name}.o", f"{spec.name}_data.o", f"{spec.name}_crazyflie.o"],
     }
+
+
+def _limits_context(spec: Spec) -> dict[str, Any]:
+    """Return the glue's ``[limits]`` parameters: colAv's names, the Crazyflie's frame.
+
+    The volume's defaults as ``bboxMin``/``bboxMax`` (x forward, y left, z up: the law's
+    NED volume with y and z mirrored), the speed's as one ``maxSpeed`` for every axis (an
+    infinity-norm box, as colAv's), and the slacks' log names.
+    """
+    limits = spec.limits
+    if limits is None:
+        return {"cf_limits": False, "cf_volume": None, "cf_speed": None, "cf_slacks": [],
+                "cf_tried": [], "cf_accepted": ""}
+    def f(value: float) -> str:
+        return f"{float(value) + 0.0!r}f"
+
+    volume, speed = None, None
+    tried = ["0.0f"] * 7                  # the parameters' defaults, as the glue reads them
+    accepted = []                         # the limits' defaults (NED), <name>_limits_t order
+    for kind in limits.runtime:
+        lo, hi = limits.bounds[kind]
+        accepted += ["{ " + ", ".join(f(v) for v in side) + " }" for side in (lo, hi)]
+    if LimitKind.VOLUME in limits.runtime:
+        lo, hi = limits.bounds[LimitKind.VOLUME]
+        volume = {"min": [f(lo[0]), f(-hi[1]), f(-hi[2])], "max": [f(hi[0]), f(-lo[1]), f(-lo[2])]}
+        tried[0:6] = volume["min"] + volume["max"]
+    if LimitKind.SPEED in limits.runtime:
+        speed = f(limits.bounds[LimitKind.SPEED][1][0])
+        tried[6] = speed
+    slacks = [f"s{'Vol' if kind == LimitKind.VOLUME else 'Spd'}{axis.upper()}"
+              for axis in "xyz" for kind in limits.kinds]
+    return {"cf_limits": True, "cf_volume": volume, "cf_speed": speed, "cf_slacks": slacks,
+            "cf_tried": tried, "cf_accepted": "{ " + ", ".join(accepted) + " }"}
 
 
 def app_files(spec: Spec, controller: dict[str, bytes]) -> dict[str, bytes]:

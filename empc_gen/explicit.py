@@ -21,14 +21,15 @@ Algorithm (per distinct block of `empc_gen.structure`, in its reduced parameters
    left (a hole) seeds step 2 again, until none is left.
 
 Why this shape: the graph step costs no QP solve and no point location in the regular
-case and is exact; the oracle is used only where combinatorics are ambiguous; the
-final check turns "probably complete" into "complete". What it costs is one small LP
-(the Chebyshev ball) and one redundancy pass per region, both in DAQP, so the
-12-parameter paper problem takes about a second (`bench/offline.py`).
+case and is exact; the oracle only settles ambiguous combinatorics; the final check
+turns "probably complete" into "complete". Per region it costs one small LP (the
+Chebyshev ball) and one redundancy pass, both in DAQP: the paper takes about a second.
+Distinct problems are solved side by side (`empc_gen.parallel`).
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import time
 from collections import deque
@@ -45,6 +46,7 @@ from empc_gen.coverage import facet_holes, uncovered_points
 from empc_gen.errors import RegionLimitError, SolverError, SolverInternalError
 from empc_gen.formulate import MPQP
 from empc_gen.oracle import ClarabelQP
+from empc_gen.parallel import PARALLEL_MIN_PARAMETERS, map_jobs, workers
 from empc_gen.polytope import (
     chebyshev_ball,
     count_programs,
@@ -596,11 +598,7 @@ class _Explorer:
         return bool(np.all(self.p.G @ x <= self.p.g - self.tol))
 
     def holes_left(self) -> list[FloatArray]:
-        """Return points of the domain that no region covers (empty: coverage is complete).
-
-        The facet certificate of `empc_gen.coverage.facet_holes` (or, with
-        ``certify="lp"``, the set difference of the whole domain).
-        """
+        """Return points no region covers (facet_holes, or the set difference with "lp")."""
         if self.certify == "lp":
             self.coverage = "certified: exact LP set difference of the domain"
             return uncovered_points(self.p, self.regions, self.tol)
@@ -643,12 +641,11 @@ def solve_problem(problem: ReducedProblem, *, tolerance: float = 1e-8,
     if not regions:
         raise SolverError("no full-dimensional critical region was found; the domain is too "
                           "large or too thin for the tolerance")
-    stats = SolveStats(regions=len(regions), graph_steps=explorer.graph_steps,
-                       oracle_calls=explorer.oracle.calls, holes_filled=explorer.holes,
-                       lps=tally.programs, seconds=time.monotonic() - start,
-                       coverage=explorer.coverage,
-                       thin_regions=sum(r.radius <= explorer.tol for r in regions),
-                       smallest_radius=min(r.radius for r in regions))
+    stats = SolveStats(
+        regions=len(regions), graph_steps=explorer.graph_steps, oracle_calls=explorer.oracle.calls,
+        holes_filled=explorer.holes, lps=tally.programs, seconds=time.monotonic() - start,
+        coverage=explorer.coverage, thin_regions=sum(r.radius <= explorer.tol for r in regions),
+        smallest_radius=min(r.radius for r in regions))
     # Canonical order (by active set): the solution does not depend on the order in
     # which exploration found the regions, so neither does anything built from it.
     ordered = sorted(regions, key=lambda region: (len(region.active), region.active))
@@ -686,14 +683,18 @@ def solve(mpqp: MPQP, *, separate: bool = True, reduce: bool = True,
     """
     start = time.monotonic()
     structure = decompose(mpqp, separate=separate, reduce=reduce)
-    solutions = []
-    for index, problem in enumerate(structure.problems):
+    problems = structure.problems
+    side_by_side = (len(problems) > 1 and workers() > 1
+                    and max(p.n_theta for p in problems) >= PARALLEL_MIN_PARAMETERS)
+    for index, problem in enumerate(problems):
         if progress:
-            users = sum(b.problem == index for b in structure.blocks)
-            progress(f"problem {index + 1}/{len(structure.problems)}: {problem.n_z} variables, "
-                     f"{problem.n_theta} parameters, {problem.A.shape[0]} constraints, "
-                     f"used by {users} block(s)")
-        solutions.append(solve_problem(problem, tolerance=tolerance, progress=progress,
-                                       certify=certify, max_regions=max_regions))
+            progress(f"problem {index + 1}/{len(problems)}: {problem.n_z} variables, "
+                     f"{problem.n_theta} parameters, {problem.A.shape[0]} constraints, used by "
+                     f"{sum(b.problem == index for b in structure.blocks)} block(s)"
+                     + (", solved side by side with the others" if side_by_side else ""))
+    solutions = map_jobs([functools.partial(solve_problem, problem, tolerance=tolerance,
+                                            progress=None if side_by_side else progress,
+                                            certify=certify, max_regions=max_regions)
+                          for problem in problems], worth_it=side_by_side)
     return Solution(mpqp=mpqp, structure=structure, solutions=tuple(solutions),
                     seconds=time.monotonic() - start)

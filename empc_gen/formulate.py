@@ -406,20 +406,35 @@ def relative_domain_rows(spec: Spec) -> tuple[FloatArray, FloatArray]:
     return np.array(rows), np.full(len(rows), bound)
 
 
-def motion_point_rows(spec: Spec, kind: LimitKind) -> FloatArray:
-    """Return the control points a limit bounds, as rows over one axis' lam (n + 1 wide).
+def motion_point_rows(spec: Spec, kind: LimitKind) -> tuple[FloatArray, tuple[str, ...]]:
+    """Return the control points a limit bounds, as rows over one axis' lam, and their labels.
 
-    The volume: the points of x, ``lam_2 .. lam_n``. The speed: the points of x',
-    ``n / T (lam_{k+1} - lam_k)``, k = 1 .. n - 1 (x' is a degree n - 1 Bezier). The
-    points fixed by the state are left out (`empc_gen.limits`).
+    The volume: the points of x, ``lam_2 .. lam_n`` (labels c2 .. cn). The speed: the
+    points of x', ``n / T (lam_{k+1} - lam_k)``, k = 1 .. n - 1 (x' is a degree n - 1
+    Bezier; c1 .. c(n-1)). With ``[limits] pieces`` = k > 1 the curve is split into k
+    equal pieces first and every piece's points are bounded (labels p<piece>c<point>),
+    a tighter hull. Points fixed by the state alone are left out (`empc_gen.limits`).
     """
     n, T = spec.mpc.degree, spec.mpc.horizon_s
-    if kind == LimitKind.VOLUME:
-        return np.eye(n + 1)[N_KNOWN:]
-    rows = np.zeros((n - 1, n + 1))
-    for k in range(1, n):
-        rows[k - 1, k:k + 2] = np.array([-1.0, 1.0]) * n / T
-    return rows
+    pieces = spec.limits.pieces if spec.limits is not None else 1
+    curve = np.eye(n + 1)
+    if kind == LimitKind.SPEED:
+        curve = np.zeros((n, n + 1))
+        for k in range(n):
+            curve[k, k:k + 2] = np.array([-1.0, 1.0]) * n / T
+    rows: list[FloatArray] = []
+    labels: list[str] = []
+    for piece in range(pieces):
+        split = bezier.subcurve_points(np.eye(len(curve)), piece / pieces,
+                                       (piece + 1) / pieces).T     # row k: the piece's point k
+        for k, row in enumerate(split @ curve):
+            row = np.where(np.abs(row) > 1e-12 * np.abs(row).max(), row, 0.0)
+            if not np.any(row[N_KNOWN:]) or any(np.allclose(row, r, rtol=1e-12, atol=0.0)
+                                                for r in rows):
+                continue          # the state's alone, or the point a piece shares
+            rows.append(row)
+            labels.append(f"c{k}" if pieces == 1 else f"p{piece + 1}c{k}")
+    return np.array(rows), tuple(labels)
 
 
 @dataclass(frozen=True)
@@ -471,8 +486,7 @@ def _motion_rows(spec: Spec, at: Layout, rows: _Rows) -> None:
         for k, kind in enumerate(limits.kinds):
             slack = at.n_lambda + axis * len(limits.kinds) + k
             symbol = {LimitKind.VOLUME: axes[axis], LimitKind.SPEED: "v" + axes[axis]}[kind]
-            points = motion_point_rows(spec, kind)
-            first = 1 if kind == LimitKind.SPEED else N_KNOWN
+            points, point_labels = motion_point_rows(spec, kind)
             for upper in (True, False):
                 sign = 1.0 if upper else -1.0
                 side = "max" if upper else "min"
@@ -493,7 +507,7 @@ def _motion_rows(spec: Spec, at: Layout, rows: _Rows) -> None:
                         bound = sign * value
                         label = f"{value:g}"
                     rows.add(a_row, bound, b_row,
-                             f"{symbol}(c{first + i}) - s_{kind}_{axes[axis]} "
+                             f"{symbol}({point_labels[i]}) - s_{kind}_{axes[axis]} "
                              f"{'<=' if upper else '>='} {label} {UNITS[kind]}")
             a_row = np.zeros(at.n_z)
             a_row[slack] = -1.0

@@ -40,6 +40,7 @@ UNITS = {LimitKind.VOLUME: "m", LimitKind.SPEED: "m/s"}
 DEFAULT_PENALTY_LINEAR = 2000.0
 DEFAULT_PENALTY_QUADRATIC = 10.0
 DEFAULT_SPEED_RANGE_MPS = (0.1, 10.0)
+MAX_PIECES = 8
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,9 @@ class Limits:
     penalty_linear, penalty_quadratic : float
         The slacks' price: ``penalty_linear s + penalty_quadratic s^2 / 2`` in the
         mpQP's objective (the paper's cost J).
+    pieces : int
+        The horizon's curve is split into this many equal pieces and each piece's
+        control points bounded (1: the curve's own points).
     """
 
     bounds: dict[LimitKind, tuple[tuple[float, ...], tuple[float, ...]]]
@@ -66,6 +70,7 @@ class Limits:
     ranges: dict[LimitKind, tuple[float, float]]
     penalty_linear: float = DEFAULT_PENALTY_LINEAR
     penalty_quadratic: float = DEFAULT_PENALTY_QUADRATIC
+    pieces: int = 1
 
     @property
     def kinds(self) -> tuple[LimitKind, ...]:
@@ -153,7 +158,10 @@ def parse_limits(lt: Table, n_axes: int, theta_box: float) -> Limits:
         penalty_linear=(lt.number("penalty_linear", positive=True)
                         if "penalty_linear" in lt.data else DEFAULT_PENALTY_LINEAR),
         penalty_quadratic=(lt.number("penalty_quadratic", positive=True)
-                           if "penalty_quadratic" in lt.data else DEFAULT_PENALTY_QUADRATIC))
+                           if "penalty_quadratic" in lt.data else DEFAULT_PENALTY_QUADRATIC),
+        pieces=(lt.integer("pieces", minimum=1, why="a number of pieces", maximum=MAX_PIECES,
+                           why_max="every piece adds rows and regions")
+                if "pieces" in lt.data else 1))
     for kind in runtime:
         key = "volume_min_m" if kind == LimitKind.VOLUME else "speed_mps"
         for upper, values in ((False, bounds[kind][0]), (True, bounds[kind][1])):

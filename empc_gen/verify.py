@@ -29,6 +29,7 @@ from empc_gen.bezier import FloatArray
 from empc_gen.coverage import facet_holes
 from empc_gen.errors import SolverError
 from empc_gen.formulate import MPQP, layout, theta_from
+from empc_gen.limits import LimitKind
 from empc_gen.oracle import ClarabelQP
 from empc_gen.solution import Solution
 from empc_gen.spec import Spec
@@ -200,13 +201,16 @@ def realistic_thetas(spec: Spec, mpqp: MPQP, count: int,
                      rng: np.random.Generator) -> FloatArray:
     """Return parameters at plausible operating points inside the domain.
 
-    The vehicle is uniform in 90 % of the box with a velocity up to 10 m/s per axis; the
-    reference control points follow its constant-velocity path with 5 m (std) offsets.
+    The vehicle is uniform in 90 % of the box (of a run-time volume's range, with one) with
+    a velocity up to 10 m/s per axis; the reference control points follow its
+    constant-velocity path with 5 m (std) offsets; run-time limits around it.
     In a box too small for those (below 50 m), speed and offsets shrink with it: at most
     a tenth of the box per horizon, and a hundredth of the box.
     """
     m, T = spec.mpc.reference_degree, spec.mpc.horizon_s
     box = 0.9 * spec.domain.theta_box
+    if spec.limits is not None and "volume" in spec.limits.runtime:   # in a volume's reach
+        box = min(box, 0.9 * spec.limits.ranges[LimitKind.VOLUME][1])
     speed = min(REALISTIC_SPEED_MPS, spec.domain.theta_box / (10.0 * T))
     offset = min(REALISTIC_OFFSET_M, spec.domain.theta_box / 100.0)
     out: list[FloatArray] = []
@@ -218,7 +222,7 @@ def realistic_thetas(spec: Spec, mpqp: MPQP, count: int,
         ref = (position[:, None] + velocity[:, None] * ramp[None, :]
                + rng.normal(scale=offset, size=(n_axes, m + 1)))
         theta = theta_from(np.concatenate([position, velocity]), ref, spec,
-                           limits=_realistic_limits(spec, position, rng))
+                           limits=_realistic_limits(spec, position, velocity, rng))
         if mpqp.in_domain(theta):
             out.append(theta)
             if len(out) == count:
@@ -227,26 +231,29 @@ def realistic_thetas(spec: Spec, mpqp: MPQP, count: int,
                       f"{len(out)} of {1000 * count} tries landed in it)")
 
 
-def _realistic_limits(spec: Spec, position: FloatArray,
+def _realistic_limits(spec: Spec, position: FloatArray, velocity: FloatArray,
                       rng: np.random.Generator) -> FloatArray | None:
-    """Return run-time limits near a vehicle (None without any).
+    """Return run-time limits a vehicle flies within (None without any).
 
-    A volume of 0.4-6 m per side, its centre within about 2 m of the vehicle (often not
-    around it), and speed limits anywhere in their range.
+    A volume of 1-6 m per side around the vehicle (its centre within a quarter of the side
+    of it), speed limits between the vehicle's speed and the top of their range: mostly
+    where the hard problem is feasible, so the soft law's exactness is checked there
+    (the uniform points cover the rest).
     """
     limits = spec.limits
     if limits is None or not limits.runtime:
         return None
     bounds = {}
+    n = len(position)
     for kind in limits.runtime:
         lo, hi = limits.ranges[kind]
         if kind == "volume":
-            centre = position + rng.normal(scale=2.0, size=len(position))
-            half = rng.uniform(0.2, 3.0, size=len(position))
+            half = rng.uniform(0.5, 3.0, size=n)
+            centre = position + rng.uniform(-0.5, 0.5, size=n) * half
             bounds[str(kind)] = (np.clip(centre - half, lo, hi), np.clip(centre + half, lo, hi))
         else:
-            bounds[str(kind)] = (-rng.uniform(lo, hi, size=len(position)),
-                                 rng.uniform(lo, hi, size=len(position)))
+            floor = np.clip(np.abs(velocity), lo, hi)
+            bounds[str(kind)] = (-rng.uniform(floor, hi), rng.uniform(floor, hi))
     return limits.runtime_theta(**bounds)
 
 

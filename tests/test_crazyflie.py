@@ -283,3 +283,44 @@ def test_a_rate_above_the_commanders_is_named_in_the_summary() -> None:
         lines[rate] = crazyflie.vehicle(spec).summary(spec)
     assert "high-level commander" not in lines[100]
     assert "rate_hz 200 is above the high-level commander's 100 Hz" in lines[200]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("arm-none-eabi-gcc") is None, reason="no arm-none-eabi-gcc")
+def test_the_app_s_speed_limit_holds_where_colav_s_does_not(
+        firmware: Path, tmp_path: Path) -> None:
+    """[limits] on the Crazyflie: a law with a run-time speed limit (the app's maxSpeed,
+    1 m/s by default) flies a 3 m go-to planned at 4.4 m/s peak within 1.05 m/s per axis;
+    the firmware's Mellinger with collision_avoidance.c at the same maxSpeed exceeds it
+    (colAv clamps the setpoint, not the motion). Parameter writes: a NaN is refused and
+    counted, the limit before stays; 0.5 m/s then takes effect at the next step."""
+    pytest.importorskip("rotorpy")
+    from test_limits import cf_speed_spec
+
+    from empc_gen import generate
+    from empc_gen.sim import crazyflie_sil as sil
+    from empc_gen.sim.crazyflie_plan import GoTos
+
+    spec = cf_speed_spec()
+    generate(spec, tmp_path / "app", target="crazyflie")
+    glue = (tmp_path / "app" / "src" / "cfs_crazyflie.c").read_text()
+    assert "PARAM_ADD(PARAM_FLOAT, maxSpeed," in glue and "bboxMinX" not in glue
+    module = sil.build_sil(tmp_path / "app", firmware, tmp_path / "sil")
+    go = GoTos(waypoints=((3.0, 0.0, 1.0),), leg_s=(1.5,), hover_s=4.5)
+    plan = go.plan()
+    window = slice(int(plan.window_s[0] * 100), int(plan.window_s[1] * 100))
+    inf = float("inf")
+    loose = sil.Bounds((-inf,) * 3, (inf,) * 3, 1.0)
+    app = sil.fly(module, "empc", plan)
+    colav = sil.fly(module, "mellinger", plan, colav=loose)
+    assert np.abs(app.velocity[window]).max() <= 1.05
+    assert np.abs(colav.velocity[window]).max() > 2.0
+    assert app.logged[-1, 7] == 0                                  # no failure
+    assert abs(app.position[int(plan.window_s[1] * 100) - 1, 0] - 3.0) < 0.05
+    nan = sil.Bounds((-inf,) * 3, (inf,) * 3, float("nan"))
+    slower = sil.Bounds((-inf,) * 3, (inf,) * 3, 0.5)
+    writes = sil.fly(module, "empc", plan, limit_writes=((0.5, nan), (5.0, slower)))
+    assert writes.logged[-1, 21] == 1                              # the NaN, counted once
+    np.testing.assert_array_equal(writes.velocity[:500], app.velocity[:500])  # unchanged
+    late = slice(650, int(plan.window_s[1] * 100))     # braking from 0.7 m/s takes ~1.5 s
+    assert np.abs(writes.velocity[late, 0]).max() <= 0.52          # then 0.5 m/s

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import shutil
 import subprocess
 from pathlib import Path
@@ -263,3 +264,26 @@ def test_libfuzzer_drives_the_stateful_step_and_the_window(tmp_path: Path, build
         run_fuzzer(tmp_path, out, "fuzz_stateful.c", ["-DCTL_UPPER=EMPC", "-DCTL_FIXED",
                                                       f"-DCTL_ACCEL_MAX={accel!r}", *width],
                    runs=40000, max_len=4096, seed=2)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(shutil.which("clang") is None, reason="clang (libFuzzer) not installed")
+@pytest.mark.parametrize("which", ["volume-2d", "speed-3d"])
+def test_libfuzzer_drives_the_run_time_limits(tmp_path: Path, which: str) -> None:
+    """[limits] set at run time: parameter writes between the steps of a flight (NaN,
+    infinities, inverted pairs, bounds far outside the range), under ASan and UBSan
+    (tests/c/fuzz_stateful.c, -DCTL_LIMITS): the statuses, the refusal counter, the
+    limits kept on a refusal, the slacks finite and >= 0."""
+    import tomllib
+
+    from test_limits import SMALL, cf_speed_spec
+
+    if which == "volume-2d":
+        data = tomllib.loads(SMALL)
+        data["name"] = "empc"
+        spec = parse_spec(data, source=which)
+    else:
+        spec = dataclasses.replace(cf_speed_spec(), name="empc")
+    out = write_directory(render_files(build_tree(solved(spec), spec), spec), tmp_path / "c")
+    run_fuzzer(tmp_path, out, "fuzz_stateful.c", ["-DCTL_UPPER=EMPC", "-DCTL_LIMITS"],
+               runs=40000, max_len=4096, seed=3)

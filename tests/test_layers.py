@@ -17,7 +17,7 @@ from conftest import REPO
 
 # docs/development.md, "Module map": the top-level module or package of each layer.
 LAYERS = (
-    ("errors", "version", "capi", "bezier", "flatness", "templating", "outdir"),
+    ("errors", "version", "capi", "bezier", "flatness", "templating", "outdir", "parallel"),
     ("spec_table", "limits", "spec", "reference", "formulate", "structure", "polytope",
      "region", "coverage",
      "solution", "oracle", "explicit", "verify", "estimator", "identify"),

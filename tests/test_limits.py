@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.special import comb
 
+from conftest import REPO
 from empc_gen import generate
 from empc_gen.build import load
 from empc_gen.capi import STATUS_ARGUMENT, STATUS_DOMAIN, STATUS_NONFINITE, STATUS_OK
@@ -52,6 +53,25 @@ volume_max_m = [2.0, 1.0]
 runtime = ["volume"]
 volume_range_m = 5.0
 """
+
+
+CF_SPEED = """
+[limits]
+speed_mps = [1.0, 1.0, 1.0]
+runtime = ["speed"]
+speed_range_mps = [0.1, 3.0]
+"""
+
+
+def cf_speed_spec() -> Spec:
+    """The Crazyflie example's law at degree 3 with a run-time speed limit (a small 3-D law)."""
+    data = tomllib.loads((REPO / "examples" / "crazyflie.toml").read_text())
+    data["mpc"]["degree"] = 3
+    data["domain"] = {"theta_box": 20.0}
+    data["codegen"]["outputs"] = "first_move"
+    data |= tomllib.loads(CF_SPEED)
+    data["name"] = "cfs"
+    return parse_spec(data, source="cf_speed")
 
 
 def bernstein_matrix(degree: int, tau: np.ndarray) -> np.ndarray:
@@ -261,3 +281,36 @@ def test_hostile_limits(small_spec: Spec, tmp_path: Any, volume: Any, status: in
         np.testing.assert_array_equal(after, before)
         assert controller.limits_refused() == twin.limits_refused == 1
     np.testing.assert_array_equal(after, twin.limits)
+
+
+def test_pieces_bound_the_split_curve() -> None:
+    """[limits] pieces = 2: the rows are the control points of the two halves (de Casteljau):
+    the first half's last point is the curve at T/2, its hull holds the curve on [0, T/2],
+    the points fixed by the state alone are left out and the shared one appears once."""
+    spec = spec_of(small(pieces=2))
+    from empc_gen.formulate import motion_point_rows
+
+    rows, labels = motion_point_rows(spec, "volume")
+    n = spec.mpc.degree
+    assert labels == ("p1c2", "p1c3", "p2c1", "p2c2", "p2c3")    # p1c0, p1c1: the state's
+    lam = np.random.default_rng(6).normal(size=n + 1)
+    half = bernstein_matrix(n, np.array([0.5]))[0] @ lam
+    assert rows[1] @ lam == pytest.approx(half)
+    assert rows[-1] @ lam == pytest.approx(lam[-1])
+    first_half = bernstein_matrix(n, np.linspace(0.0, 0.5, 50)) @ lam
+    points = np.r_[lam[0], (lam[0] + lam[1]) / 2, rows[:2] @ lam]   # the half's 4 points
+    assert points.min() - 1e-12 <= first_half.min() and first_half.max() <= points.max() + 1e-12
+    assert len(formulate(spec).constraint_names) > len(formulate(spec_of(small())).constraint_names)
+
+
+def test_the_limits_can_be_swept() -> None:
+    """`empc-gen sweep --vary limits.<key>`: the [limits] keys are known fields, a per-axis
+    entry included, and a value of the wrong kind is refused naming the field."""
+    from empc_gen.errors import EmpcError
+    from empc_gen.sweep.fields import parse_vary
+
+    vary = parse_vary("limits.speed_mps.y=0.5,2")
+    assert list(vary.values) == [0.5, 2]
+    assert list(parse_vary("limits.pieces=1,2").values) == [1, 2]
+    with pytest.raises(EmpcError, match=r"limits\.pieces"):
+        parse_vary("limits.pieces=1.5")

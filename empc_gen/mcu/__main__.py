@@ -58,7 +58,8 @@ def _figures(directory: Path, target: Target, thetas: FloatArray, yaws: FloatArr
                 [emulator.run(StepInput.from_theta(th, gain, yaw,
                                                    n_disturbance=emulator.n_disturbance,
                                                    lead_s=emulator.lead_s,
-                                                   n_axes=emulator.n_axes))
+                                                   n_axes=emulator.n_axes,
+                                                   n_limits=emulator.n_limits))
                  for th, yaw in steps])
     out["instructions"] = counts
     return out

@@ -303,30 +303,33 @@ class StepInput:
     yaw: float
     reference: tuple[float, ...]
     disturbance: tuple[float, ...] | None = None  # the estimate the state holds
+    limits: tuple[float, ...] | None = None       # the run-time limits the state holds
 
     @classmethod
     def from_theta(cls, theta: Any, velocity_gain: float, yaw: float = 0.0, *,
                    n_disturbance: int = 0, lead_s: float = 0.0,
-                   n_axes: int = 2) -> StepInput:
+                   n_axes: int = 2, n_limits: int = 0) -> StepInput:
         """Return the state, reference (and estimate) that give theta (inverting eq. 30).
 
         ``velocity_gain`` is T / n (spec: ``horizon_s / degree``); theta is
         ``[reference (a row per axis), x0, x0 + gain vx, y0, y0 + gain vy(, z0, z0 + gain
-        vz)(, d)]``, the last ``n_disturbance`` (0 or n_axes) entries the estimate.
+        vz)(, limits)(, d)]``, the last ``n_disturbance`` (0 or n_axes) entries the
+        estimate, the ``n_limits`` before them the run-time limits.
         ``lead_s`` (a measurement delay's ticks times the step): the position is moved
         back by ``lead_s v``, which the step's forward prediction at zero acceleration (the
         primed state) moves forward again, to rounding.
         """
         theta = np.asarray(theta, dtype=float).reshape(-1)
-        n_ref = len(theta) - 2 * n_axes - n_disturbance
+        n_ref = len(theta) - 2 * n_axes - n_disturbance - n_limits
         known = theta[n_ref:n_ref + 2 * n_axes].reshape(n_axes, 2)
+        limits = theta[n_ref + 2 * n_axes:n_ref + 2 * n_axes + n_limits]
         velocity = tuple(float((k[1] - k[0]) / velocity_gain) for k in known)
         position = tuple(float(k[0] - lead_s * v) for k, v in zip(known, velocity,
                                                                   strict=True))
         disturbance = (tuple(float(v) for v in theta[len(theta) - n_disturbance:])
                        if n_disturbance else None)
         return cls(position, velocity, float(yaw), tuple(float(v) for v in theta[:n_ref]),
-                   disturbance)
+                   disturbance, tuple(float(v) for v in limits) if n_limits else None)
 
 
 @dataclass(frozen=True)
@@ -390,6 +393,9 @@ class Emulator:
         self.n_ref = self.report.n_ref
         self.n_disturbance = self.report.n_disturbance  # n_axes with [disturbance], else 0
         self.n_axes = self.report.n_axes
+        limits = self.report.limits
+        self.n_limits = len(limits.theta_names) if limits is not None else 0
+        self.default_limits = limits.theta_default if limits is not None else ()
         delay = self.report.measurement_delay_ticks
         self.lead_s = delay * dyadic(1.0 / self.report.rate_hz)  # delay * estimator.step_s
         self._width = 8 if self.real == "float64" else 4
@@ -434,14 +440,15 @@ class Emulator:
         return Run(count, self._status(), z)
 
     def step(self, position: Any, velocity: Any, yaw: float, reference: Any,
-             disturbance: Any = None) -> Run:
+             disturbance: Any = None, limits: Any = None) -> Run:
         """Run ``<name>_step(&state, position, velocity, yaw, reference, &command)``.
 
         The state is primed at rest on this measurement (`mcu_driver.c.j2`): estimated
         velocity = the measured one and, with ``[disturbance]``, the estimate
         ``disturbance`` (0 if None) with the last command ``-disturbance``, so the
         estimator runs in full and its correction is zero: theta holds that estimate
-        (exactly in floating point; to the rounding of -d into Q16 in fixed point).
+        (exactly in floating point; to the rounding of -d into Q16 in fixed point). The
+        run-time limits are ``limits`` (the spec's defaults if None).
         """
         m = self.machine
         m.reset()
@@ -454,6 +461,9 @@ class Emulator:
         m.write("mcu_driver_velocity", self.encode(velocity, "velocity", n))
         m.write("mcu_driver_yaw", self.encode([yaw], "yaw", 1))
         m.write("mcu_driver_reference", self.encode(reference, "reference", self.n_ref))
+        if self.n_limits:
+            m.write("mcu_driver_limits", self.encode(
+                self.default_limits if limits is None else limits, "theta", self.n_limits))
         count = m.call("mcu_driver_step", count_from="mcu_driver_end")
         keys = ["accel"] * n + ["roll", "pitch", "thrust"]  # then the 3-D quaternion, unread
         command = self.decode(m.read("mcu_driver_command", len(keys) * self._width), keys)
@@ -493,7 +503,7 @@ class Emulator:
         """Run a `StepInput` through ``step``, anything else (theta) through ``solve``."""
         if isinstance(call, StepInput):
             return self.step(call.position, call.velocity, call.yaw, call.reference,
-                             call.disturbance)
+                             call.disturbance, call.limits)
         return self.solve(call)
 
 

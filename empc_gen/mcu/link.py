@@ -66,7 +66,8 @@ def link_elf(directory: str | Path, target: str | Target,
                              version=__version__,
                              disturbance=report.disturbance is not None,
                              window=report.real != "fixed", max_segments=MAX_SEGMENTS,
-                             delay=report.measurement_delay_ticks, n_axes=report.n_axes))
+                             delay=report.measurement_delay_ticks, n_axes=report.n_axes,
+                             n_limits=len(report.limits.theta_names) if report.limits else 0))
     run_tool([tgt.cc, *tgt.cflags, "-I", str(directory), "-c", str(driver), "-o",
               str(out / "mcu_driver.o")], f"compiling the emulation driver for {tgt.name}")
     script = linker_script(out / "mcu_emu.ld")

@@ -102,7 +102,8 @@ def target_report(directory: str | Path, target: str | Target, tree: SearchTree,
              if info.outputs == "full" else [])
     step = [emulator.run(StepInput.from_theta(
                 th, info.velocity_gain_s, yaw, n_disturbance=emulator.n_disturbance,
-                lead_s=emulator.lead_s, n_axes=emulator.n_axes)).instructions
+                lead_s=emulator.lead_s, n_axes=emulator.n_axes,
+                n_limits=emulator.n_limits)).instructions
             for th in deepest for yaw in yaws]
     return replace(out, instructions=InstructionCounts(
         solve_worst=max(solve, default=None), step_worst=max(step),

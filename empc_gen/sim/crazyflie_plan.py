@@ -308,6 +308,58 @@ class FigureEight:
 
 
 @dataclass(frozen=True)
+class GoTos:
+    """Take off, then rest-to-rest legs through waypoints, a hover, land.
+
+    Each leg is one degree-7 piece from rest to rest (zero velocity, acceleration and jerk
+    at both ends, as the planner's go_to plans them), ``leg_s`` long; the first starts
+    where the take-off ends, (0, 0, ``height``). Waypoints in the Crazyflie's frame (m).
+    """
+
+    waypoints: tuple[tuple[float, float, float], ...]
+    leg_s: tuple[float, ...]
+    height: float = 1.0
+    takeoff_s: float = 2.0
+    hover_s: float = 1.5
+    land_s: float = 2.0
+
+    @property
+    def legs_start(self) -> float:
+        """When the first leg starts (a hover after the take-off)."""
+        return self.takeoff_s + 1.0
+
+    @property
+    def window_s(self) -> tuple[float, float]:
+        """The legs and the hover after them."""
+        return self.legs_start, self.legs_start + sum(self.leg_s) + self.hover_s
+
+    def pieces(self) -> FloatArray:
+        """Return the legs as degree-7 pieces (n, 33), the yaw 0."""
+        if len(self.leg_s) != len(self.waypoints) or len(self.leg_s) > MAX_PIECES:
+            raise ValueError(f"one duration per waypoint, at most {MAX_PIECES}")
+        out = np.zeros((len(self.leg_s), PIECE_FLOATS))
+        here = np.array([0.0, 0.0, self.height])
+        for row, (target, duration) in enumerate(zip(self.waypoints, self.leg_s, strict=True)):
+            for axis in range(3):
+                out[row, axis * PP_SIZE:(axis + 1) * PP_SIZE] = hermite_piece(
+                    np.array([here[axis], 0.0, 0.0, 0.0]),
+                    np.array([target[axis], 0.0, 0.0, 0.0]), duration)
+            out[row, -1] = duration
+            here = np.array(target, dtype=float)
+        return out
+
+    def plan(self) -> HighLevelPlan:
+        """Return the flight for the firmware's planner (it lands where the legs end)."""
+        land_at = self.window_s[1]
+        return HighLevelPlan(
+            pieces=self.pieces(),
+            commands=(Command(0.0, "takeoff", (self.height, self.takeoff_s)),
+                      Command(self.legs_start, "start_trajectory", (1.0,)),
+                      Command(land_at, "land", (0.0, self.land_s))),
+            window_s=self.window_s, duration_s=land_at + self.land_s + 1.0)
+
+
+@dataclass(frozen=True)
 class PositionSteps:
     """Step responses: take off, then position steps on each axis in turn, land, stop.
 

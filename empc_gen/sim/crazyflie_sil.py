@@ -37,6 +37,7 @@ import numpy as np
 
 from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError, EmpcError
+from empc_gen.report import read_report
 from empc_gen.sim.crazyflie_plan import MAX_PIECES, FigureEight, HighLevelPlan, Setpoint
 from empc_gen.templating import render as render_template
 from empc_gen.version import __version__
@@ -54,6 +55,7 @@ FIRMWARE_SOURCES = (
     "src/modules/src/controller/controller_brescianini.c",
     "src/modules/src/controller/controller_lee.c",
     "src/modules/src/power_distribution_quadrotor.c",
+    "src/modules/src/collision_avoidance.c",
     "src/utils/src/pid.c",
     "src/utils/src/filter.c",
     "src/utils/src/num.c",
@@ -199,7 +201,8 @@ def build_sil(app: Path, firmware: Path, work: Path) -> Any:
     base = require_firmware(firmware.resolve())
     name, copy, autoconf = configure(app, base, work)
     harness = work / f"{name}_sil.c"
-    harness.write_text(render_template("crazyflie_sil.c.j2", name=name, version=__version__))
+    harness.write_text(render_template("crazyflie_sil.c.j2", name=name, version=__version__,
+                                       limits=read_report(app).limits is not None))
     ffi = FFI()
     ffi.cdef("void sil_init(int controller, const double initial[4]);\n"
              "int sil_define_trajectory(int n, const double *coefficients);\n"
@@ -207,7 +210,11 @@ def build_sil(app: Path, firmware: Path, work: Path) -> Any:
              "void sil_tick(unsigned int tick, const double state[13], "
              "const double *setpoint, double motors[4]);\n"
              "void sil_setpoint(double values[17]);\n"
-             "void sil_logged(double values[14]);")
+             "void sil_logged(double values[22]);\n"
+             "int sil_app_limits(const double bbox_min[3], const double bbox_max[3], "
+             "double max_speed);\n"
+             "void sil_colav(int enable, const double bbox_min[3], const double bbox_max[3], "
+             "double max_speed);")
     module = f"_{name}_crazyflie_sil"
     sources = [str(base / s) for s in FIRMWARE_SOURCES]
     sources += [str(p) for p in sorted((copy / "src").glob("*.c"))] + [str(harness)]
@@ -294,7 +301,8 @@ class SilLog:
     velocity, acceleration, jerk, yaw, attitude rate, stop); ``motors`` the thrusts (N);
     ``logged`` the app's log group at each row (status, ax, ay, az, dx, dy, dz, failures,
     step_us; Crazyflie frame), then its attitude setpoint (roll, pitch, deg) and the rate
-    feed-forward (roll, pitch, yaw, deg/s), NaN for the firmware's controllers.
+    feed-forward (roll, pitch, yaw, deg/s), then its slacks (6, 0 past N_SLACK),
+    limitsActive and limitsRefused; NaN for the firmware's controllers.
     """
 
     t: FloatArray
@@ -323,6 +331,18 @@ class SilLog:
                                 self.logged[:, 4:7], name=name)
 
 
+@dataclass(frozen=True)
+class Bounds:
+    """A flight volume and a speed limit in the Crazyflie's frame (colAv's parameters).
+
+    ``bbox_min``, ``bbox_max``: x forward, y left, z up (m); ``max_speed`` (m/s).
+    """
+
+    bbox_min: tuple[float, float, float]
+    bbox_max: tuple[float, float, float]
+    max_speed: float
+
+
 def upload(module: Any, plan: HighLevelPlan) -> None:
     """Define the plan's pieces in the harness's trajectory memory (refused if too many)."""
     pieces = np.ascontiguousarray(plan.pieces, dtype=float)
@@ -336,7 +356,8 @@ def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float
         duration_s: float | None = None, mass_scale: float = 1.0,
         position_noise_m: float = 0.0, velocity_noise_mps: float = 0.0, seed: int = 0,
         estimate: Callable[[float, FloatArray], FloatArray] | None = None,
-        setpoint_hz: int = 100) -> SilLog:
+        setpoint_hz: int = 100, colav: Bounds | None = None,
+        limit_writes: tuple[tuple[float, Bounds], ...] = ()) -> SilLog:
     """Fly one controller at 1 kHz on RotorPy's Crazyflie; log at 100 Hz.
 
     ``setpoints`` is a `HighLevelPlan` (the firmware's planner streams it, as the
@@ -344,7 +365,10 @@ def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float
     giving a `Setpoint`, streamed at ``setpoint_hz`` (a divisor of 1000) and held in
     between. ``duration_s`` defaults to the plan's. ``estimate(t, state)`` may replace the
     13 values the controller sees (position, velocity, quaternion, gyro): a fault of the
-    state estimator (a jump, a NaN).
+    state estimator (a jump, a NaN). ``colav``: the firmware's collision avoidance on the
+    setpoint with these bounds (any controller). ``limit_writes``: (t, bounds) parameter
+    writes at those times, to the app's limits (``empc``, with ``[limits]`` set at run
+    time) or else to colAv's (which checks nothing: a NaN or an inverted box is skipped).
     """
     if controller not in CONTROLLERS:
         raise EmpcError(f"unknown controller {controller!r}; one of {', '.join(CONTROLLERS)}")
@@ -360,6 +384,10 @@ def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float
     lib, ffi = module.lib, module.ffi
     yaw = math.radians(plan.initial_yaw_deg) if plan is not None else 0.0  # on the ground
     lib.sil_init(CONTROLLERS[controller], ffi.new("double[4]", [0.0, 0.0, 0.0, yaw]))
+    off = Bounds((-np.inf,) * 3, (np.inf,) * 3, 0.0)
+    box = colav or off
+    lib.sil_colav(int(colav is not None), list(box.bbox_min), list(box.bbox_max), box.max_speed)
+    writes = sorted(limit_writes, key=lambda w: w[0])
     commands = sorted(plan.commands, key=lambda c: c.t_s) if plan is not None else []
     if plan is not None:
         upload(module, plan)
@@ -367,7 +395,7 @@ def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float
     rng = np.random.default_rng(seed)
     state_c, setpoint_c = ffi.new("double[13]"), ffi.new("double[17]")
     motors_c, seen_c, args_c = ffi.new("double[4]"), ffi.new("double[17]"), ffi.new("double[2]")
-    logged_c = ffi.new("double[14]")
+    logged_c = ffi.new("double[22]")
     rows: list[tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]] = []
     for tick in range(round(duration_s / TICK_S)):
         t = tick * TICK_S
@@ -377,6 +405,15 @@ def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float
             args_c[0:2] = [*command.args, 0.0, 0.0][:2]
             if lib.sil_command(t, COMMANDS[command.kind], args_c) != 0:
                 raise EmpcError(f"the planner refused {command.kind} at t = {t:.3f} s")
+        while writes and writes[0][0] <= t + 0.5 * TICK_S:
+            b = writes.pop(0)[1]
+            if controller != "empc":
+                valid = not np.any(np.isnan([*b.bbox_min, *b.bbox_max, b.max_speed])) and all(
+                    lo < hi for lo, hi in zip(b.bbox_min, b.bbox_max, strict=True))
+                if colav is not None and valid:
+                    lib.sil_colav(1, list(b.bbox_min), list(b.bbox_max), b.max_speed)
+            elif lib.sil_app_limits(list(b.bbox_min), list(b.bbox_max), b.max_speed) != 0:
+                raise EmpcError("the app has no limit parameters ([limits] runtime)")
         if stream is not None and tick % hold == 0:
             setpoint_c[0:17] = stream(t).values()
         noisy_p = s["x"] + rng.normal(0.0, position_noise_m, 3) if position_noise_m else s["x"]
@@ -390,7 +427,7 @@ def fly(module: Any, controller: str, setpoints: HighLevelPlan | Callable[[float
             if controller == "empc":
                 lib.sil_logged(logged_c)
             logged = (np.array(list(logged_c)) if controller == "empc"
-                      else np.full(14, np.nan))
+                      else np.full(22, np.nan))
             rows.append((t, s["x"].copy(), s["v"].copy(), np.array(list(seen_c)), motors,
                          logged))
         plant.step(motors, state=s)

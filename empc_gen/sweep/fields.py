@@ -85,6 +85,12 @@ def _known_fields() -> dict[tuple[str, ...], str]:
                     out[(top, key)] = kind
         elif top != "source" and (kind := _kind(hint)) is not None:
             out[(top,)] = kind
+    # [limits] is read by its own parser (`empc_gen.limits`): its TOML keys, by hand.
+    out |= {("limits", key): kind for key, kind in (
+        ("speed_mps", "pair"), ("speed_up_mps", "number"), ("speed_down_mps", "number"),
+        ("volume_min_m", "pair"), ("volume_max_m", "pair"), ("volume_range_m", "number"),
+        ("penalty_linear", "number"), ("penalty_quadratic", "number"),
+        ("pieces", "integer"))}
     return out
 
 

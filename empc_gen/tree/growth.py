@@ -17,6 +17,7 @@ distinct interior facets; a node splits on the plane of the smallest score
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -28,6 +29,7 @@ from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError, TreeError
 from empc_gen.formulate import first_move_rows, layout
 from empc_gen.layout import law_bytes, node_bytes
+from empc_gen.parallel import PARALLEL_MIN_PARAMETERS, map_jobs, workers
 from empc_gen.region import DOMAIN, KEY_DIGITS, law_key
 from empc_gen.solution import Solution
 from empc_gen.spec import Outputs, Spec
@@ -153,20 +155,33 @@ def build_tree(solution: Solution, spec: Spec, *,
     if outputs == "first_move":  # saturated regions become clamps of a moving law
         lo[n_slack:], hi[n_slack:] = accel_lo, accel_hi
         lo[:n_slack] = 0.0        # slacks: clamped at 0 (C and Python alike)
-    tables: list[Table] = []
-    blocks: list[BlockMap] = []
-    for block, table_index, rows, laws, lift in _block_laws(solution, spec):
-        if table_index == len(tables):
-            regions = solution.solutions[block.problem].regions
-            table = _build_table(regions, laws, lo[rows], hi[rows], progress, budget)
+    found = list(_block_laws(solution, spec))
+    first = [next(f for f in found if f[1] == index) for index in range(1 + max(
+        f[1] for f in found))]               # the block that first uses each table
+    problems = [solution.solutions[block.problem] for block, *_ in first]
+    # Tables are independent: side by side (`empc_gen.parallel`) unless a budget is
+    # spent table after table, or they are small.
+    side_by_side = budget is None and max(p.problem.n_theta for p in problems) >= \
+        PARALLEL_MIN_PARAMETERS and len(first) > 1 and workers() > 1
+    if progress and side_by_side:
+        progress(f"growing the {len(first)} tables side by side")
+    built: list[Table] = []
+    if side_by_side:
+        built = map_jobs([functools.partial(_build_table, p.regions, laws, lo[rows], hi[rows])
+                          for p, (_, _, rows, laws, _) in zip(problems, first, strict=True)])
+    else:
+        for problem, (_, _, rows, laws, _) in zip(problems, first, strict=True):
+            built.append(_build_table(problem.regions, laws, lo[rows], hi[rows], progress,
+                                      budget))
             if budget is not None:
                 budget = dataclasses.replace(budget, spent=budget.spent + budget.tables(
-                    table.laws.size, int(np.sum(table.node_plane >= 0))))
-            tables.append(dataclasses.replace(table, cells=tuple(
-                Cell(E=r.E, e=r.e, law=law) for r, law in zip(regions, laws, strict=True))))
-        blocks.append(BlockMap(theta_index=np.array(block.theta_index), out_index=np.array(rows),
-                               to_reduced=np.array(block.to_reduced), lift=lift,
-                               table=table_index))
+                    built[-1].laws.size, int(np.sum(built[-1].node_plane >= 0))))
+    tables = [dataclasses.replace(table, cells=tuple(
+        Cell(E=r.E, e=r.e, law=law) for r, law in zip(p.regions, laws, strict=True)))
+        for table, p, (_, _, _, laws, _) in zip(built, problems, first, strict=True)]
+    blocks = [BlockMap(theta_index=np.array(block.theta_index), out_index=np.array(rows),
+                       to_reduced=np.array(block.to_reduced), lift=lift, table=table_index)
+              for block, table_index, rows, _, lift in found]
     return SearchTree(outputs=outputs, n_theta=mpqp.n_theta, n_z=mpqp.n_z, n_out=n_out,
                       theta_lb=np.array(mpqp.theta_lb), theta_ub=np.array(mpqp.theta_ub),
                       D=np.array(mpqp.D), d=np.array(mpqp.d), tables=tuple(tables),

@@ -11,6 +11,13 @@
  * -DCTL_RATE_BOUND (a build with [codegen] body_rates): the body rates finite, each within
  * that bound (rad/s), and 0 on failure and on the first step after init or a failure.
  *
+ * With -DCTL_LIMITS (a build with [limits] set at run time): a mark bit writes the run-time
+ * limits between two steps, from the input (special values too, inverted pairs, bounds far
+ * outside the range): the status must be OK, ERR_NONFINITE, ERR_DOMAIN or ERR_ARGUMENT;
+ * on a refusal the state's limits are unchanged and limits_refused counts one more; on
+ * success every bound lies in its range. Every step's slacks are finite and >= 0, and 0
+ * on failure.
+ *
  * Odd: the reference window (floating-point builds; fixed point has none: a flight). Up to
  * 4 segments with any degree byte, any duration and any points, then any t: the status must
  * be a documented code, the reference finite, and all zero on failure.
@@ -109,6 +116,43 @@ static void check_command(const COMMAND *cmd, int status, int primed)
 #endif
 }
 
+#ifdef CTL_LIMITS
+#define LIMITS CAT(CTL_PREFIX, limits_t)
+static void write_limits(STATE *state, const uint8_t *data, size_t size, size_t *at,
+                         uint8_t mark)
+{
+    LIMITS limits;
+    REAL before[MACRO(_N_LIMITS)], *values = (REAL *)&limits;
+    const uint32_t refused = state->limits_refused;
+    int i, status;
+    memcpy(before, state->limits, sizeof before);
+    for (i = 0; i < (int)(sizeof limits / sizeof(REAL)); ++i) {   /* min, max per kind */
+        values[i] = (REAL)take(data, size, at);
+    }
+    if (mark & 0x02) {
+        values[mark % (sizeof limits / sizeof(REAL))] = (REAL)special(mark, 0.0);
+    }
+    status = FN(set_limits)(state, &limits);
+    if (status == MACRO(_OK)) {
+        if (state->limits_refused != refused) {
+            abort();
+        }
+    } else if ((status != MACRO(_ERR_NONFINITE) && status != MACRO(_ERR_DOMAIN)
+                && status != MACRO(_ERR_ARGUMENT)) || state->limits_refused != refused + 1
+               || memcmp(before, state->limits, sizeof before) != 0) {
+        abort();
+    }
+    for (i = 0; i < MACRO(_N_LIMITS); ++i) {
+        if (!isfinite((double)state->limits[i])) {
+            abort();
+        }
+    }
+    if (FN(set_limits)(0, &limits) != MACRO(_ERR_ARGUMENT)) {
+        abort();
+    }
+}
+#endif
+
 static void flight(const uint8_t *data, size_t size)
 {
     STATE state;
@@ -133,6 +177,11 @@ static void flight(const uint8_t *data, size_t size)
         if ((mark & 0x1f) == 0x1f) {                 /* init mid-flight */
             FN(init)(&state);
         }
+#ifdef CTL_LIMITS
+        if ((mark & 0x0c) == 0x0c) {                 /* a parameter write between two steps */
+            write_limits(&state, data, size, &at, mark);
+        }
+#endif
         for (i = 0; i < N_AXES; ++i) {
             pos[i] = IN_THETA(in[i]);
             vel[i] = IN_THETA(in[N_AXES + i]);
@@ -144,6 +193,14 @@ static void flight(const uint8_t *data, size_t size)
             const int primed = state.primed;  /* a step has something to differ from */
             const int status = FN(step)(&state, pos, vel, IN_API(in[2 * N_AXES]), ref, &cmd);
             check_command(&cmd, status, primed);
+#ifdef CTL_LIMITS
+            for (i = 0; i < MACRO(_N_SLACK); ++i) {
+                if (!isfinite((double)cmd.slack[i]) || cmd.slack[i] < 0
+                    || (status != 0 && cmd.slack[i] != 0)) {
+                    abort();
+                }
+            }
+#endif
         }
     }
 }
