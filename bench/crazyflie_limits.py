@@ -16,6 +16,9 @@ Scenarios (the Crazyflie's frame, x forward, y left, z up):
    back by 1.1 s; a NaN and an inverted box are written after, and refused (colAv, which
    checks nothing, gets the first write only).
 
+Then cases nothing was tuned on (`untuned`): other speed limits, the +15 % mass, another
+eight in the room.
+
 colAv gets the same volume and maxSpeed as the app, on the setpoint every tick as the
 stabilizer applies it. Printed per flight: the largest distance outside the volume (mm),
 the peak |v| per axis, the RMS distance to the reference clipped to the volume (mm), the
@@ -58,6 +61,8 @@ def box(lo: tuple[float, float, float], hi: tuple[float, float, float],
 
 
 Scenario = tuple[str, HighLevelPlan, sil.Bounds, tuple[tuple[float, sil.Bounds], ...]]
+# Cases nothing was tuned on: (name, scenario it varies, plan or None, bounds or None, mass)
+UNTUNED_MASS = 1.15
 
 
 def scenarios() -> list[Scenario]:
@@ -79,6 +84,22 @@ def scenarios() -> list[Scenario]:
         ("pushed", hover.plan(), box((-2.0, -2.0, 0.0), (2.0, 2.0, 2.5), 3.0),
          ((5.0, pushed), (8.0, box((math.nan, -2.0, 0.0), (2.0, 2.0, 2.5), 3.0)),
           (9.0, box((1.0, -2.0, 0.0), (-1.0, 2.0, 2.5), 3.0)))),
+    ]
+
+
+def untuned() -> list[tuple[str, HighLevelPlan, sil.Bounds, float]]:
+    """Cases nothing was tuned on: other limits, eights and the +15 % mass."""
+    base = {name: (plan, bounds) for name, plan, bounds, _ in scenarios()}
+    long_go = GoTos(waypoints=((3.0, 0.0, 1.0),), leg_s=(1.5,), hover_s=6.0).plan()
+    loose_box = ((-INF, -INF, -INF), (INF, INF, INF))
+    return [
+        ("speed, maxSpeed 0.5", long_go, box(*loose_box, 0.5), 1.0),
+        ("speed, maxSpeed 2", long_go, box(*loose_box, 2.0), 1.0),
+        ("speed, +15 % mass", *base["speed"], UNTUNED_MASS),
+        ("walls, +15 % mass", *base["walls"], UNTUNED_MASS),
+        ("room, +15 % mass", *base["room"], UNTUNED_MASS),
+        ("room, an eight 2.4 m wide, 3 loops", FigureEight(width=2.4, loops=3).plan(),
+         base["room"][1], 1.0),
     ]
 
 
@@ -165,6 +186,16 @@ def main() -> None:
                       f"{row['rms_clipped_mm']:6.1f} mm (to the reference {row['rms_mm']:6.1f})"
                       + (f", failures {row['failures']}, refused {row['refused']}, slack max "
                          f"{row['slack_max']:.3f}" if "failures" in row else ""), flush=True)
+        for name, plan, bounds, mass in untuned():
+            for who, controller in (("app", "empc"), ("Mellinger + colAv", "mellinger")):
+                log = sil.fly(limited, controller, plan, mass_scale=mass,
+                              limit_writes=((0.0, bounds),) if who == "app" else (),
+                              colav=None if who == "app" else bounds)
+                row = {"scenario": name, "controller": who, "untuned": True,
+                       **figures(log, plan, bounds, who == "app")}
+                rows.append(row)
+                print(f"{name:>36} {who:>18}: outside {row['outside_mm']:6.1f} mm, peak |v| "
+                      f"{row['peak_speed_mps']}", flush=True)
     save_section(ROOT / "build" / "bench", "crazyflie_limits",
                  {"run": run_info(), "cost": cost, "rows": rows})
     write_doc(rows, cost)
