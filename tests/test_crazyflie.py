@@ -321,6 +321,7 @@ def test_the_app_s_speed_limit_holds_where_colav_s_does_not(
     slower = sil.Bounds((-inf,) * 3, (inf,) * 3, 0.5)
     writes = sil.fly(module, "empc", plan, limit_writes=((0.5, nan), (5.0, slower)))
     assert writes.logged[-1, 21] == 1                              # the NaN, counted once
+    assert sil.fly(module, "empc", plan, duration_s=1.0).logged[-1, 21] == 0   # a new flight
     np.testing.assert_array_equal(writes.velocity[:500], app.velocity[:500])  # unchanged
     late = slice(650, int(plan.window_s[1] * 100))     # braking from 0.7 m/s takes ~1.5 s
     assert np.abs(writes.velocity[late, 0]).max() <= 0.52          # then 0.5 m/s
