@@ -5,7 +5,8 @@ speed_mps = [1, 1, 1]`` (set at run time, range 0.1-5 m/s, outputs "first_move")
 built and flown on the builtin plant at 100 Hz: a go-to of 3 m along x in 1.5 s (a cubic
 Bezier from rest to rest, 3 m/s peak), then hover. Printed per flight: the peak |v| per
 axis, the largest slack the law reported, the statuses; and the offline cost (regions,
-solve and tree seconds). Writes the "limits" section of build/bench/results.json.
+solve and tree seconds). Writes the "limits" section of build/bench/results.json and the
+generated block of docs/limits.md.
 
 Usage: python bench/limits.py
 """
@@ -32,6 +33,8 @@ from empc_gen.spec import parse_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 CRAZYFLIE = ROOT / "examples" / "crazyflie.toml"
+DOC = ROOT / "docs" / "limits.md"
+BEGIN, END = "<!-- bench/limits.py: begin -->", "<!-- bench/limits.py: end -->"
 LIMIT_MPS = 1.0
 SCENARIO = {
     "segments": [{"points": [[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [3.0, 0.0, -1.0],
@@ -86,6 +89,25 @@ def main() -> None:
     print(f"target |v| per axis <= {1.05 * LIMIT_MPS:g} m/s: "
           f"{'met' if max(limited) <= 1.05 * LIMIT_MPS else 'missed'} ({max(limited):.3f})")
     save_section(ROOT / "build" / "bench", "limits", {"run": run_info(), "rows": rows})
+    write_doc(rows)
+
+
+def write_doc(rows: list[dict[str, Any]]) -> None:
+    """Replace the generated block of docs/limits.md with this run's table."""
+    info = run_info()
+    lines = [BEGIN, "", f"Measured by `python bench/limits.py` ({info['date']}, "
+             f"{info['machine']}):", "",
+             "| law | regions per block | solve | tree | peak \\|v\\| x | final x |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for row in rows:
+        label = f"speed limit {LIMIT_MPS:g} m/s" if row["limited"] else "no limit"
+        lines.append(f"| {label} | {', '.join(str(n) for n in row['regions_per_block'])} | "
+                     f"{row['solve_s']:.1f} s | {row['tree_s']:.1f} s | "
+                     f"{row['peak_speed_mps'][0]:.3f} m/s | {row['final_x_m']:.3f} m |")
+    lines += ["", END]
+    text = DOC.read_text()
+    start, end = text.index(BEGIN), text.index(END) + len(END)
+    DOC.write_text(text[:start] + "\n".join(lines) + text[end:])
 
 
 if __name__ == "__main__":
