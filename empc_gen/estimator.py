@@ -285,10 +285,7 @@ def checked_limits(spec: Spec, values: FloatArray) -> tuple[int, FloatArray | No
     """
     limits = spec.limits
     assert limits is not None and limits.runtime
-    lo = np.array([limits.side_range(kind, bool(side))[0] for kind in limits.runtime
-                   for _ in range(spec.n_axes) for side in (0, 1)])
-    hi = np.array([limits.side_range(kind, bool(side))[1] for kind in limits.runtime
-                   for _ in range(spec.n_axes) for side in (0, 1)])
+    lo, hi = limits.theta_ranges(spec.n_axes)
     values = np.array(values, dtype=float).reshape(-1)
     if np.any(np.isnan(values)):
         return STATUS_NONFINITE, None

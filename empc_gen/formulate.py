@@ -523,13 +523,11 @@ def _theta_box(spec: Spec, at: Layout) -> tuple[FloatArray, FloatArray, list[str
     lb = [-box] * len(names)
     ub = [box] * len(names)
     if spec.limits is not None:
-        for kind in spec.limits.runtime:
-            for a in axes:
-                for upper in (False, True):
-                    lo, hi = spec.limits.side_range(kind, upper)
-                    names.append(f"{kind}_{'max' if upper else 'min'}_{a}")
-                    lb.append(lo)
-                    ub.append(hi)
+        names += [f"{kind}_{side}_{a}" for kind in spec.limits.runtime for a in axes
+                  for side in ("min", "max")]
+        lo, hi = spec.limits.theta_ranges(at.n_axes)
+        lb += list(lo)
+        ub += list(hi)
     if spec.disturbance is not None:
         names += [f"d{a}" for a in axes]
         lb += [-b for b in spec.disturbance.bound_mps2]

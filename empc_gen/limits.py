@@ -84,6 +84,12 @@ class Limits:
             return (lo, hi) if upper else (-hi, -lo)
         return lo, hi
 
+    def theta_ranges(self, n_axes: int) -> tuple[FloatArray, FloatArray]:
+        """Return (lo, hi) of every run-time parameter, in theta's order (`default_theta`)."""
+        sides = [self.side_range(kind, upper) for kind in self.runtime
+                 for _ in range(n_axes) for upper in (False, True)]
+        return np.array([lo for lo, _ in sides]), np.array([hi for _, hi in sides])
+
     def default_theta(self) -> FloatArray:
         """Return the run-time parameters at the spec's bounds: per kind, per axis, min, max."""
         values = [side for kind in self.runtime
