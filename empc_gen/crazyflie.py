@@ -190,7 +190,7 @@ def _limits_context(spec: Spec) -> dict[str, Any]:
         speed = f(limits.bounds[LimitKind.SPEED][1][0])
         tried[6] = speed
     slacks = [f"s{'Vol' if kind == LimitKind.VOLUME else 'Spd'}{axis.upper()}"
-              for axis in "xyz" for kind in limits.kinds]
+              for kind, axis in limits.slacks(spec.n_axes)]
     return {"cf_limits": True, "cf_volume": volume, "cf_speed": speed, "cf_slacks": slacks,
             "cf_tried": tried, "cf_accepted": "{ " + ", ".join(accepted) + " }"}
 

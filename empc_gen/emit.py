@@ -111,18 +111,14 @@ def _limits_report(spec: Spec, tree: SearchTree) -> LimitsReport | None:
     limits = spec.limits
     if limits is None:
         return None
-    at, axes = formulation_layout(spec), AXIS_NAMES[:spec.n_axes]
-    names = [f"{kind}_{side}_{a}" for kind in limits.runtime for a in axes
-             for side in ("min", "max")]
-    fixed_bounds = [f"{kind}_{side}_{a} = {limits.bounds[kind][upper][i]:g} {UNITS[kind]}"
-                    for kind in limits.kinds if kind not in limits.runtime
-                    for i, a in enumerate(axes) for upper, side in ((0, "min"), (1, "max"))]
-    cut = _limit_slice(spec)
+    n, cut = spec.n_axes, _limit_slice(spec)
     return LimitsReport(
         kinds=tuple(limits.kinds), runtime=tuple(limits.runtime),
-        slacks=tuple(f"{kind}_{a}" for a in axes for kind in limits.kinds),
+        slacks=tuple(f"{kind}_{a}" for kind, a in limits.slacks(n)),
         penalty_linear=limits.penalty_linear, penalty_quadratic=limits.penalty_quadratic,
-        fixed=tuple(fixed_bounds), theta_start=at.limit_start, theta_names=tuple(names),
+        fixed=tuple(f"{name} = {value:g} {unit}" for name, value, unit in
+                    limits.fixed_bounds(n)),
+        theta_start=cut.start, theta_names=tuple(limits.theta_names(n)),
         theta_lo=tuple(float(v) for v in tree.theta_lb[cut]),
         theta_hi=tuple(float(v) for v in tree.theta_ub[cut]),
         theta_default=tuple(float(v) for v in limits.default_theta()))
@@ -401,22 +397,20 @@ def _limit_slice(spec: Spec) -> slice:
 
 def _limits_context(spec: Spec, tree: SearchTree) -> dict[str, Any]:
     """Return what the templates say and do about ``[limits]`` (empty lists without)."""
-    limits, axes = spec.limits, AXIS_NAMES[:spec.n_axes]
+    limits = spec.limits
     if limits is None:
         return {"limits": False, "n_slack": 0, "n_slack_rows": 0, "slack": 0,
                 "slack_list": "", "runtime": [], "n_limits": 0, "limit_start": 0,
                 "fixed_limits": [], "penalty": ("", "")}
     at = formulation_layout(spec)
-    fixed_limits = [(f"{kind}_{side}_{a}".upper(), _si(limits.bounds[kind][upper][i]),
-                     UNITS[kind]) for kind in limits.kinds if kind not in limits.runtime
-                    for i, a in enumerate(axes)
-                    for upper, side in ((0, "min"), (1, "max"))]
+    fixed_limits = [(name.upper(), _si(value), unit)
+                    for name, value, unit in limits.fixed_bounds(spec.n_axes)]
     runtime = [{"kind": str(kind), "unit": UNITS[kind],
                 "range": tuple(_si(v) for v in limits.ranges[kind])}
                for kind in limits.runtime]
     return {"limits": True, "n_slack": at.n_slack, "n_slack_rows": tree.slack_rows(),
             "slack": tree.slack.start,
-            "slack_list": ", ".join(f"{kind} {a}" for a in axes for kind in limits.kinds),
+            "slack_list": ", ".join(f"{kind} {a}" for kind, a in limits.slacks(spec.n_axes)),
             "runtime": runtime, "n_limits": at.n_limits, "limit_start": at.limit_start,
             "fixed_limits": fixed_limits,
             "penalty": (_si(limits.penalty_linear), _si(limits.penalty_quadratic))}

@@ -523,8 +523,7 @@ def _theta_box(spec: Spec, at: Layout) -> tuple[FloatArray, FloatArray, list[str
     lb = [-box] * len(names)
     ub = [box] * len(names)
     if spec.limits is not None:
-        names += [f"{kind}_{side}_{a}" for kind in spec.limits.runtime for a in axes
-                  for side in ("min", "max")]
+        names += spec.limits.theta_names(at.n_axes)
         lo, hi = spec.limits.theta_ranges(at.n_axes)
         lb += list(lo)
         ub += list(hi)
@@ -586,7 +585,7 @@ def formulate(spec: Spec) -> MPQP:
         slacks = slice(at.n_lambda, at.n_z)
         H[slacks, slacks] = spec.limits.penalty_quadratic * np.eye(at.n_slack)
         f[slacks] = spec.limits.penalty_linear
-        z_names += [f"s_{kind}_{a}" for a in axes for kind in spec.limits.kinds]
+        z_names += [f"s_{kind}_{a}" for kind, a in spec.limits.slacks(at.n_axes)]
         _motion_rows(spec, at, rows)
     lb, ub, theta_names = _theta_box(spec, at)
     D, d = _domain_rows(spec, at)

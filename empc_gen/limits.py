@@ -84,6 +84,22 @@ class Limits:
             return (lo, hi) if upper else (-hi, -lo)
         return lo, hi
 
+    def theta_names(self, n_axes: int) -> list[str]:
+        """Return the run-time parameters' names, in theta's order (``volume_min_x``...)."""
+        return [f"{kind}_{side}_{a}" for kind in self.runtime for a in AXIS_NAMES[:n_axes]
+                for side in ("min", "max")]
+
+    def slacks(self, n_axes: int) -> list[tuple[LimitKind, str]]:
+        """Return (kind, axis) of every slack, in z's order: per axis, per kind."""
+        return [(kind, a) for a in AXIS_NAMES[:n_axes] for kind in self.kinds]
+
+    def fixed_bounds(self, n_axes: int) -> list[tuple[str, float, str]]:
+        """Return (name, value, unit) of every bound fixed in the spec (``speed_max_x``...)."""
+        return [(f"{kind}_{side}_{a}", self.bounds[kind][upper][i], UNITS[kind])
+                for kind in self.kinds if kind not in self.runtime
+                for i, a in enumerate(AXIS_NAMES[:n_axes])
+                for upper, side in ((0, "min"), (1, "max"))]
+
     def theta_ranges(self, n_axes: int) -> tuple[FloatArray, FloatArray]:
         """Return (lo, hi) of every run-time parameter, in theta's order (`default_theta`)."""
         sides = [self.side_range(kind, upper) for kind in self.runtime
