@@ -71,6 +71,11 @@ def _limit_lines(spec: Spec) -> list[str]:
         return []
     lines = [f"soft, penalty {limits.penalty_linear:g} s + {limits.penalty_quadratic:g} s^2 / 2"
              f"; set at run time: {', '.join(limits.runtime) or 'none'}"]
+    if LimitKind.VOLUME in limits.kinds:
+        n = spec.mpc.degree
+        lines.append(f"the volume holds lam_2 .. lam_{n}" + (
+            " and the guard point g1, the next step's lam_1" if limits.guard else
+            " only (guard = false: a vehicle moving out at the wall can leave it)"))
     horizon = spec.mpc.horizon_s
     for kind in limits.kinds:
         lo, hi = limits.bounds[kind]

@@ -409,19 +409,16 @@ def relative_domain_rows(spec: Spec) -> tuple[FloatArray, FloatArray]:
 def motion_point_rows(spec: Spec, kind: LimitKind) -> tuple[FloatArray, tuple[str, ...]]:
     """Return the control points a limit bounds, as rows over one axis' lam, and their labels.
 
-    The volume: the points of x, ``lam_2 .. lam_n`` (labels c2 .. cn). The speed: the
-    points of x', ``n / T (lam_{k+1} - lam_k)``, k = 1 .. n - 1 (x' is a degree n - 1
-    Bezier; c1 .. c(n-1)). With ``[limits] pieces`` = k > 1 the curve is split into k
-    equal pieces first and every piece's points are bounded (labels p<piece>c<point>),
+    The volume: the points of x, ``lam_2 .. lam_n`` (labels c2 .. cn), then with
+    ``[limits] guard`` (the default) the guard point g1 (`guard_point_row`). The speed:
+    the points of x', ``n / T (lam_{k+1} - lam_k)``, k = 1 .. n - 1 (x' is a degree
+    n - 1 Bezier; c1 .. c(n-1)). With ``[limits] pieces`` = k > 1 the curve is split into
+    k equal pieces first and every piece's points are bounded (labels p<piece>c<point>),
     a tighter hull. Points fixed by the state alone are left out (`empc_gen.limits`).
     """
     n, T = spec.mpc.degree, spec.mpc.horizon_s
     pieces = spec.limits.pieces if spec.limits is not None else 1
-    curve = np.eye(n + 1)
-    if kind == LimitKind.SPEED:
-        curve = np.zeros((n, n + 1))
-        for k in range(n):
-            curve[k, k:k + 2] = np.array([-1.0, 1.0]) * n / T
+    curve = _velocity_points(n, T) if kind == LimitKind.SPEED else np.eye(n + 1)
     rows: list[FloatArray] = []
     labels: list[str] = []
     for piece in range(pieces):
@@ -434,7 +431,35 @@ def motion_point_rows(spec: Spec, kind: LimitKind) -> tuple[FloatArray, tuple[st
                 continue          # the state's alone, or the point a piece shares
             rows.append(row)
             labels.append(f"c{k}" if pieces == 1 else f"p{piece + 1}c{k}")
+    if kind == LimitKind.VOLUME and spec.limits is not None and spec.limits.guard:
+        rows.append(guard_point_row(n, T))
+        labels.append("g1")
     return np.array(rows), tuple(labels)
+
+
+def guard_point_row(degree: int, horizon_s: float) -> FloatArray:
+    """Return the volume's guard point over one axis' lam: g1 of ``g = x + (T/n) x'``.
+
+    ``g(t)`` is the point lam_1 the plan's state at t would give (lam_1 = x + v T / n,
+    eq. 30), a degree-n Bezier whose first point g0 = lam_1 is the state's. The hull of
+    lam_2 .. lam_n alone is not invariant: a vehicle at the wall still moving out has its
+    lam_1 beyond it, which the law cannot move, and the curve goes out with it. Bounding
+    g1 as well keeps the next step's lam_1, ``g(dt)``, inside to first order in dt (its
+    weights on g2 .. gn are O((dt/T)^2)), so the state never carries the curve out. (The
+    speed needs no guard: the next step's x'(0) lies in the hull of the points of x'.)
+    """
+    n, T = degree, horizon_s
+    g = np.eye(n + 1) + T / n * bezier.elevate(_velocity_points(n, T).T, n).T  # row k: g_k
+    return np.asarray(g[1])
+
+
+def _velocity_points(degree: int, horizon_s: float) -> FloatArray:
+    """Return the points of x' over lam: row k is ``n / T (lam_{k+1} - lam_k)``."""
+    n = degree
+    rows = np.zeros((n, n + 1))
+    for k in range(n):
+        rows[k, k:k + 2] = np.array([-1.0, 1.0]) * n / horizon_s
+    return rows
 
 
 @dataclass(frozen=True)

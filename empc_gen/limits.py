@@ -1,7 +1,8 @@
 """``[limits]``: soft bounds on the predicted motion, a speed limit and a flight volume.
 
 Both bound the horizon's trajectory through its Bezier control points (the convex hull
-property): the volume the points of x, ``lam_2 .. lam_n``, the speed the points of x',
+property): the volume the points of x, ``lam_2 .. lam_n`` and a guard point (the next
+step's lam_1: `empc_gen.formulate.guard_point_row`), the speed the points of x',
 ``n / T (lam_{k+1} - lam_k)`` for k = 1 .. n - 1. The points fixed by the state (lam_0,
 lam_1, and with them x'(0)) are left out: the law cannot change where the vehicle is or
 how fast it goes now. Each kind has one slack per axis, ``s >= 0``, shared by that axis'
@@ -63,6 +64,9 @@ class Limits:
     pieces : int
         The horizon's curve is split into this many equal pieces and each piece's
         control points bounded (1: the curve's own points).
+    guard : bool
+        The volume bounds the guard point g1 as well (`empc_gen.formulate.guard_point_row`):
+        the next step's lam_1, which keeps the vehicle inside (more regions).
     """
 
     bounds: dict[LimitKind, tuple[tuple[float, ...], tuple[float, ...]]]
@@ -71,6 +75,7 @@ class Limits:
     penalty_linear: float = DEFAULT_PENALTY_LINEAR
     penalty_quadratic: float = DEFAULT_PENALTY_QUADRATIC
     pieces: int = 1
+    guard: bool = True
 
     @property
     def kinds(self) -> tuple[LimitKind, ...]:
@@ -183,7 +188,10 @@ def parse_limits(lt: Table, n_axes: int, theta_box: float) -> Limits:
                            if "penalty_quadratic" in lt.data else DEFAULT_PENALTY_QUADRATIC),
         pieces=(lt.integer("pieces", minimum=1, why="a number of pieces", maximum=MAX_PIECES,
                            why_max="every piece adds rows and regions")
-                if "pieces" in lt.data else 1))
+                if "pieces" in lt.data else 1),
+        guard=lt.boolean("guard", True))
+    if "guard" in lt.data and LimitKind.VOLUME not in bounds:
+        raise lt.fail("guard", "guards the volume: give volume_min_m and volume_max_m")
     for kind in runtime:
         key = "volume_min_m" if kind == LimitKind.VOLUME else "speed_mps"
         for upper, values in ((False, bounds[kind][0]), (True, bounds[kind][1])):

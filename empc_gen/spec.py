@@ -512,9 +512,7 @@ def _codegen(ct: _Table) -> Codegen:
                         maximum=MAX_DELAY_TICKS, why_max="the step keeps one command per tick "
                         "of delay in its state")
              if "measurement_delay_ticks" in ct.data else 0)
-    body_rates = ct.raw("body_rates") if "body_rates" in ct.data else False
-    if not isinstance(body_rates, bool):
-        raise ct.fail("body_rates", f"expected true or false, got {body_rates!r}")
+    body_rates = ct.boolean("body_rates", False)
     if body_rates and real == RealType.FIXED:
         raise ct.fail("body_rates", "not available with real = \"fixed\" (no derived error "
                       "bound for the derivative of eq. 5 yet); use float32 or float64")

@@ -65,6 +65,13 @@ class Table:
             raise self.fail(key, f"must be >= {minimum:g} ({why_min}), got {value!r}")
         return number
 
+    def boolean(self, key: str, default: bool) -> bool:
+        """Return true or false, ``default`` where the key is absent."""
+        value = self.raw(key) if key in self.data else default
+        if not isinstance(value, bool):
+            raise self.fail(key, f"expected true or false, got {value!r}")
+        return value
+
     def integer(self, key: str, *, minimum: int, why: str, maximum: int = 12,
                 why_max: str = "the monomial form of eq. 9 loses accuracy beyond") -> int:
         """Return an integer within [minimum, maximum]."""

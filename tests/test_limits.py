@@ -105,6 +105,7 @@ def small_spec() -> Spec:
     ({"volume_range_m": 50.0}, "volume_range_m"),              # beyond the theta box
     ({"penalty_linear": -1.0}, "penalty_linear"),
     ({"speed_range_mps": [1.0, 2.0]}, "speed_range_mps"),      # speed is not run-time
+    ({"guard": 1}, "guard"),                                     # not a boolean
 ])
 def test_bad_limits_name_the_field(change: dict[str, Any], field: str) -> None:
     with pytest.raises(SpecError, match=rf"small.toml: \[limits\] {field}"):
@@ -125,7 +126,9 @@ def test_half_a_volume_and_fixed_point_are_refused() -> None:
 
 def test_rows_bound_the_bezier_derivative_and_positions(small_spec: Spec) -> None:
     """Each speed row is a control point of x' (checked against a finite difference of
-    the Bernstein curve), each volume row a control point of x; the slack enters once."""
+    the Bernstein curve), each volume row a control point of x, and the guard row g1 the
+    point lam_1 = x + (T/n) x' moves to first: g(0) + (T/n) g'(0), g' by finite
+    differences; the slack enters once."""
     spec, mpqp, at = small_spec, formulate(small_spec), layout(small_spec)
     n, T = spec.mpc.degree, spec.mpc.horizon_s
     rng = np.random.default_rng(1)
@@ -152,6 +155,14 @@ def test_rows_bound_the_bezier_derivative_and_positions(small_spec: Spec) -> Non
                   if s.startswith(f"{'xy'[axis]}(c") and "<=" in s]
         np.testing.assert_allclose(speed, derivative_points[1:], atol=1e-12)
         np.testing.assert_allclose(volume, lam[2:], atol=1e-12)
+        # g(tau) = x + (T/n) x' = x + (1/n) dx/dtau: the curve fitted in the monomial basis
+        # (exact for a degree-n polynomial), g1 = g(0) + (1/n) dg/dtau(0) (a Bezier's ends)
+        taus = np.linspace(0.0, 1.0, 2 * n + 1)
+        x = np.polynomial.Polynomial.fit(taus, bernstein_matrix(n, taus) @ lam, n)
+        g = x + x.deriv() / n
+        guard = [lhs[i] for i, s in enumerate(names) if s.startswith(f"{'xy'[axis]}(g1)")
+                 and "<=" in s]
+        assert guard == pytest.approx([g(0.0) + g.deriv()(0.0) / n], abs=1e-9)
     slack_columns = mpqp.A[:, at.n_lambda:]
     assert set(np.unique(slack_columns)) == {-1.0, 0.0}
     assert np.all(np.count_nonzero(slack_columns, axis=1) <= 1)
@@ -173,8 +184,12 @@ def _hard_qp(spec: Spec, theta: np.ndarray) -> np.ndarray | None:
     for axis in range(2):
         lam = cp.hstack([lam1[axis], z[axis * at.n_free:(axis + 1) * at.n_free]])
         velocity = n / T * (lam[2:] - lam[1:-1])
-        rows += [cp.abs(velocity) <= speed[axis], lam[2:] >= volume[axis, 0],
-                 lam[2:] <= volume[axis, 1]]
+        # the guard: lam_1 + (T/n) x'(0) + (T/n)^2 x''(0), the derivatives at 0 of eq. 9
+        guard = (lam[1] + (lam[1] - lam[0])
+                 + (n - 1) / n * (lam[2] - 2 * lam[1] + lam[0]))
+        points = cp.hstack([lam[2:], guard])
+        rows += [cp.abs(velocity) <= speed[axis], points >= volume[axis, 0],
+                 points <= volume[axis, 1]]
     problem = cp.Problem(cp.Minimize(0.5 * cp.quad_form(z, mpqp.H)
                                      + (mpqp.F @ core) @ z), rows)
     problem.solve(solver=cp.CLARABEL, tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11,
@@ -248,11 +263,12 @@ def test_c_step_and_set_limits_match_the_twin(small_spec: Spec, tmp_path: Any) -
         assert np.all(command.slack >= 0.0)
     # a vehicle 3 m outside the volume, at rest: a defined answer. The speed limit (1.5 m/s,
     # a point of x' is n / T (lam2 - lam1)) holds lam2 >= lam1 - T / n 1.5 = 3, and leaving
-    # it costs more than it saves, so the volume's slack is lam2 - 1 = 2 m.
+    # it costs more than it saves. The guard g1 = lam1 + (n - 1) / n (lam2 - 2 lam1 + lam0)
+    # = 4 + 2/3 (lam2 - 4) >= 10/3 is then the farthest bounded point: the slack is 7/3 m.
     controller.set_limits(volume=(np.array([-1.0, -1.0]), np.array([1.0, 1.0])))
     command = controller.step([4.0, 0.0], [0.0, 0.0], 0.0, [4.0, 4.0, 0.0, 0.0])
     assert command.status == STATUS_OK and command.accel[0] < 0.0
-    assert command.slack[0] == pytest.approx(2.0, abs=1e-9)     # volume x, in metres
+    assert command.slack[0] == pytest.approx(7.0 / 3.0, abs=1e-9)  # volume x, in metres
     assert command.slack[1] == pytest.approx(0.0, abs=1e-9)     # speed x
     assert command.slack[2] == 0.0                                # volume y: inside
 
@@ -292,15 +308,33 @@ def test_pieces_bound_the_split_curve() -> None:
 
     rows, labels = motion_point_rows(spec, "volume")
     n = spec.mpc.degree
-    assert labels == ("p1c2", "p1c3", "p2c1", "p2c2", "p2c3")    # p1c0, p1c1: the state's
+    assert labels == ("p1c2", "p1c3", "p2c1", "p2c2", "p2c3", "g1")  # p1c0, p1c1: the state's
     lam = np.random.default_rng(6).normal(size=n + 1)
     half = bernstein_matrix(n, np.array([0.5]))[0] @ lam
     assert rows[1] @ lam == pytest.approx(half)
-    assert rows[-1] @ lam == pytest.approx(lam[-1])
+    assert rows[-2] @ lam == pytest.approx(lam[-1])                # p2c3, then the guard
     first_half = bernstein_matrix(n, np.linspace(0.0, 0.5, 50)) @ lam
     points = np.r_[lam[0], (lam[0] + lam[1]) / 2, rows[:2] @ lam]   # the half's 4 points
     assert points.min() - 1e-12 <= first_half.min() and first_half.max() <= points.max() + 1e-12
     assert len(formulate(spec).constraint_names) > len(formulate(spec_of(small())).constraint_names)
+
+
+def test_the_guard_adds_one_row_per_side_and_axis() -> None:
+    """guard = false leaves the volume's rows to the points of x; the default adds g1 per
+    axis and side, and nothing else changes. A guard without a volume is refused."""
+    guarded, plain = formulate(spec_of(small())), formulate(spec_of(small(guard=False)))
+    extra = [name for name in guarded.constraint_names if name not in plain.constraint_names]
+    assert sorted(extra) == sorted(f"{a}(g1) - s_volume_{a} {op} volume_{side}_{a} m"
+                                   for a in "xy" for op, side in (("<=", "max"), (">=", "min")))
+    kept = [i for i, name in enumerate(guarded.constraint_names) if "(g1)" not in name]
+    np.testing.assert_array_equal(guarded.A[kept], plain.A)
+    np.testing.assert_array_equal(guarded.B[kept], plain.B)
+    data = small(guard=True)
+    for key in ("volume_min_m", "volume_max_m", "volume_range_m"):
+        del data["limits"][key]
+    data["limits"]["runtime"] = []
+    with pytest.raises(SpecError, match=r"\[limits\] guard: guards the volume"):
+        spec_of(data)
 
 
 def test_the_limits_can_be_swept() -> None:
@@ -314,3 +348,21 @@ def test_the_limits_can_be_swept() -> None:
     assert list(parse_vary("limits.pieces=1,2").values) == [1, 2]
     with pytest.raises(EmpcError, match=r"limits\.pieces"):
         parse_vary("limits.pieces=1.5")
+    assert list(parse_vary("limits.guard=true,false").values) == [True, False]
+    with pytest.raises(EmpcError, match=r"limits\.guard: expected true or false"):
+        parse_vary("limits.guard=1")
+
+
+def test_info_says_what_the_limits_imply(tmp_path: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    """`empc-gen info`: the stopping distance from the speed limit under the box, v^2 / 2a
+    (1.5 m/s at 3 m/s^2: 0.5 s over 0.375 m), and what the volume holds, guard or not."""
+    from empc_gen.cli import main
+
+    for guard, said in (("true", "and the guard point g1"), ("false", "only (guard = false")):
+        path = tmp_path / f"small_{guard}.toml"
+        path.write_text(SMALL + f"guard = {guard}\n")
+        assert main(["info", str(path)]) == 0
+        out = capsys.readouterr().out
+        assert f"the volume holds lam_2 .. lam_3 {said}" in out
+        assert "speed x: [-1.5, 1.5] m/s; from 1.5 m/s the box (3 m/s^2) stops in 0.5 s " \
+               "over 0.375 m" in out

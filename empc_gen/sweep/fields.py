@@ -36,7 +36,7 @@ class Field:
     path : tuple of str
         Keys from the document's top, e.g. ``("mpc", "R")``.
     kind : str
-        "number", "integer", "string" or "pair" (a per-axis list of numbers).
+        "number", "integer", "boolean", "string" or "pair" (a per-axis list of numbers).
     axis : int or None
         For a pair varied per axis (``mpc.R.x``), the axis; None for the whole field.
     """
@@ -60,6 +60,8 @@ def _kind(hint: Any) -> str | None:
     if (typing.get_origin(hint) is typing.Literal or hint is str
             or (isinstance(hint, type) and issubclass(hint, enum.StrEnum))):
         return "string"
+    if hint is bool:
+        return "boolean"
     if hint is float:
         return "number"
     if hint is int:
@@ -90,7 +92,7 @@ def _known_fields() -> dict[tuple[str, ...], str]:
         ("speed_mps", "pair"), ("speed_up_mps", "number"), ("speed_down_mps", "number"),
         ("volume_min_m", "pair"), ("volume_max_m", "pair"), ("volume_range_m", "number"),
         ("penalty_linear", "number"), ("penalty_quadratic", "number"),
-        ("pieces", "integer"))}
+        ("pieces", "integer"), ("guard", "boolean"))}
     return out
 
 
@@ -150,6 +152,8 @@ def _check_value(field: Field, value: Any) -> str | None:
                                               f"{AXES_3D} numbers")
     if field.kind in ("pair", "number"):
         return None if is_number(value) else "expected a number"
+    if field.kind == "boolean":
+        return None if isinstance(value, bool) else "expected true or false"
     if field.kind == "integer":
         return (None if isinstance(value, int) and not isinstance(value, bool)
                 else "expected an integer")
