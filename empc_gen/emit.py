@@ -31,7 +31,7 @@ from empc_gen import bezier, estimator, fixed
 from empc_gen.capi import C_TYPES, LIBM, STATUS_CODES
 from empc_gen.errors import BuildError
 from empc_gen.formulate import layout as formulation_layout
-from empc_gen.layout import Layout, layout, table_bytes
+from empc_gen.layout import Layout, layout, map_terms, table_bytes
 from empc_gen.limits import UNITS
 from empc_gen.reference import START_MATCHED
 from empc_gen.report import (
@@ -370,7 +370,7 @@ def _shared_context(tree: SearchTree, spec: Spec, lay: Layout,
         "n_theta": tree.n_theta, "n_z": report.n_z,
         "n_ref": spec.n_axes * (spec.mpc.reference_degree + 1), "n_out": tree.n_out,
         "n_blocks": len(tree.blocks), "n_rho": lay.n_rho, "n_block_theta": lay.n_block_theta,
-        "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d),
+        "n_block_out": lay.n_block_out, "n_domain_rows": len(tree.d), "map_terms": map_terms(lay),
         "domain_terms": [[str(j) for j in np.flatnonzero(row)] for row in tree.D],
         "n_nodes": lay.n_inner, "n_planes": len(lay.planes), "n_laws": len(lay.laws),
         "n_regions": tree.n_regions, "depth": lay.depth, "n_move_rows": tree.move_rows(),

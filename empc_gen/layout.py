@@ -128,6 +128,26 @@ def layout(tree: SearchTree) -> Layout:
                   plane_bytes=plane_bytes)
 
 
+SPARSE_MAP_SHARE = 0.5
+
+
+def map_terms(lay: Layout) -> list[tuple[list[list[int]], list[list[int]]]]:
+    """Return per map the nonzero columns of each row of R and of the lift, if sparse.
+
+    Sparse: at most `SPARSE_MAP_SHARE` of the maps' entries are nonzero (run-time limits
+    add parameters that most rows do not read: 26 % on `examples/crazyflie_limits.toml`,
+    58-70 % on the examples without limits). The float evaluator then unrolls each map
+    over its nonzero terms, in column order (the dense sum's rounding, its zero terms
+    aside); otherwise (an empty list) it keeps the dense loops.
+    """
+    entries = sum(R.size + lift.size for R, lift in lay.maps)
+    nonzero = sum(np.count_nonzero(R) + np.count_nonzero(lift) for R, lift in lay.maps)
+    if nonzero > SPARSE_MAP_SHARE * entries:
+        return []
+    return [([np.flatnonzero(row).tolist() for row in R],
+             [np.flatnonzero(row).tolist() for row in lift]) for R, lift in lay.maps]
+
+
 def node_bytes(n_inner: int, plane_bytes: int = 1, ref_bytes: int = 1) -> int:
     """Return the bytes of the inner nodes: a plane index and two child references each.
 

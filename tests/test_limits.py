@@ -366,3 +366,29 @@ def test_info_says_what_the_limits_imply(tmp_path: Any, capsys: pytest.CaptureFi
         assert f"the volume holds lam_2 .. lam_3 {said}" in out
         assert "speed x: [-1.5, 1.5] m/s; from 1.5 m/s the box (3 m/s^2) stops in 0.5 s " \
                "over 0.375 m" in out
+
+
+def test_sparse_maps_and_domain_rows_in_c_match_the_solution(tmp_path: Any) -> None:
+    """Unequal weights give the axes two maps; the limits' parameters leave them sparse, so
+    the C unrolls each over its nonzero terms (a case per map) and each domain row over its
+    two. The compiled solve equals the explicit solution (regions and laws, no tree), and an
+    inverted run-time volume is ERR_DOMAIN."""
+    data = small()
+    data["mpc"]["Q"] = [4.0, 8.0]
+    spec = spec_of(data)
+    built = generate(spec, tmp_path / "out")
+    source = (built.directory / "lim.c").read_text()
+    assert "case 0:" in source and "default:" in source and "domain[i][j]" not in source
+    controller, solution = load(built.directory), built.solution
+    mpqp, at = solution.mpqp, layout(spec)
+    rng = np.random.default_rng(8)
+    for theta in np.vstack([uniform_thetas(mpqp, 150, rng, spec),
+                            realistic_thetas(spec, mpqp, 150, rng)]):
+        status, z = controller.solve(theta)
+        expected = solution.evaluate(theta)
+        assert status == STATUS_OK and expected is not None
+        np.testing.assert_allclose(z, expected, atol=1e-9, rtol=1e-9)
+        inverted = theta.copy()
+        inverted[at.limit_start:at.limit_start + 2] = theta[at.limit_start:at.limit_start + 2][::-1]
+        if inverted[at.limit_start] > inverted[at.limit_start + 1]:
+            assert controller.solve(inverted)[0] == STATUS_DOMAIN
