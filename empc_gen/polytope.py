@@ -20,7 +20,7 @@ import contextvars
 import itertools
 import os
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import daqp
@@ -248,8 +248,14 @@ def _chebyshev_highs(A: FloatArray, e: FloatArray, A_eq: FloatArray | None = Non
 _PIVOTS = 64  # most simplex pivots polishing one optimum (`polish_vertex`)
 
 
-def maximise(direction: FloatArray, A: FloatArray, c: FloatArray) -> tuple[str, FloatArray]:
+def maximise(direction: FloatArray, A: FloatArray, c: FloatArray, *,
+             witness: Callable[[FloatArray], FloatArray | None] | None = None,
+             ) -> tuple[str, FloatArray]:
     """Return (status, x): a point of ``A x <= c`` maximising ``direction . x``, to rounding.
+
+    A caller that only asks whether the maximum passes a level passes ``witness``: given
+    HiGHS's optimum it returns a point of the set past that level, or None. Such a point
+    answers yes exactly, and is returned without the polish below.
 
     HiGHS stops once no reduced cost exceeds its tolerance (1e-7), which on the long
     regions of a kilometre-sized domain can leave the optimum short by far more than
@@ -259,6 +265,8 @@ def maximise(direction: FloatArray, A: FloatArray, c: FloatArray) -> tuple[str, 
     status, x = LP.solve(-direction, A, c)
     if status != OPTIMAL:
         return status, x
+    if witness is not None and (point := witness(x)) is not None:
+        return status, point
     return polish_vertex(direction, A, c, x)
 
 

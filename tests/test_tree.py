@@ -22,7 +22,7 @@ from empc_gen.solution import Solution
 from empc_gen.spec import Spec, load_spec, parse_spec
 from empc_gen.tree import FORMAT_VERSION, SearchTree, build_tree, dumps, extreme_points, loads
 from empc_gen.tree.growth import _block_laws, _relabel_saturated
-from empc_gen.tree.lp import relabel_saturated_lp
+from empc_gen.tree.lp import LPSplitter, PolytopePiece, relabel_saturated_lp
 from empc_gen.tree.points import clip, reach
 from empc_gen.tree.score import side_band
 from empc_gen.verify import realistic_thetas, uniform_thetas
@@ -452,6 +452,33 @@ def test_tables_too_large_for_point_sets_are_grown_by_lps_to_the_same_tree(
     by_lps = build_tree(solution, spec)
     assert calls[:2] == [True, False]
     assert dumps(by_lps) == dumps(by_points)
+
+
+def test_the_lp_path_answers_from_a_facet_row_and_from_a_witness(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """On the square |x|, |y| <= 1: the plane x + 1e-13 y = 1 (its facet, to round-off)
+    is not passed on the right, which the facet row says with no LP; x = 0.5 is passed,
+    and the LP's answer is a point of the square beyond it (exactly inside, as checked
+    here independently of the splitter)."""
+    from empc_gen.tree import lp
+
+    A = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    c = np.ones(4)
+    P = np.array([[1.0, 1e-13, 1.0], [1.0, 0.0, 0.5]])
+    splitter = LPSplitter(P, bound=10.0)
+    piece = PolytopePiece(label=0, A=A, c=c, center=np.zeros(2), radius=1.0,
+                          points=np.zeros((0, 2)), no_left=np.zeros(2, dtype=bool),
+                          no_right=np.zeros(2, dtype=bool))
+    real = lp.maximise
+    calls: list[int] = []
+    monkeypatch.setattr(lp, "maximise", lambda *a, **k: calls.append(1) or real(*a, **k))
+    assert splitter._reaches(piece, 0, True) == (False, None) and not calls
+    assert piece.no_right[0]
+    hit, x = splitter._reaches(piece, 1, True)
+    assert hit and calls and x is not None
+    assert np.all(A @ x <= c) and x[0] > 0.5 + 1e-9
+    far = LPSplitter(P, bound=1e6)   # 1 + 1e-13 * 1e6 passes the band 1 + 1e-9: no proof
+    assert not far._row_bounds(piece, 0, 1.0) and splitter._row_bounds(piece, 0, 1.0)
 
 
 def test_saturated_relabelling_by_lps_matches_the_vertex_test() -> None:

@@ -30,6 +30,7 @@ from empc_gen.errors import BuildError, TreeError
 from empc_gen.formulate import first_move_rows, layout
 from empc_gen.layout import law_bytes, node_bytes
 from empc_gen.parallel import PARALLEL_MIN_PARAMETERS, map_jobs, workers
+from empc_gen.polytope import OPTIMAL, maximise
 from empc_gen.region import DOMAIN, KEY_DIGITS, law_key
 from empc_gen.solution import Solution
 from empc_gen.spec import Outputs, Spec
@@ -167,12 +168,13 @@ def build_tree(solution: Solution, spec: Spec, *,
         progress(f"growing the {len(first)} tables side by side")
     built: list[Table] = []
     if side_by_side:
-        built = map_jobs([functools.partial(_build_table, p.regions, laws, lo[rows], hi[rows])
+        built = map_jobs([functools.partial(_build_table, p.regions, laws, lo[rows], hi[rows],
+                                            _box(p))
                           for p, (_, _, rows, laws, _) in zip(problems, first, strict=True)])
     else:
         for problem, (_, _, rows, laws, _) in zip(problems, first, strict=True):
-            built.append(_build_table(problem.regions, laws, lo[rows], hi[rows], progress,
-                                      budget))
+            built.append(_build_table(problem.regions, laws, lo[rows], hi[rows], _box(problem),
+                                      progress, budget))
             if budget is not None:
                 budget = dataclasses.replace(budget, spent=budget.spent + budget.tables(
                     built[-1].laws.size, int(np.sum(built[-1].node_plane >= 0))))
@@ -215,14 +217,31 @@ def _relabel_saturated(laws: list[int], unique: list[FloatArray], vertices: list
     return out
 
 
+def _box(problem: Any) -> float:
+    """Return a bound on every ``|rho_i|`` of a block problem's domain ``G rho <= g``.
+
+    Its regions lie in the domain; one LP per coordinate and side, with a margin far above
+    their rounding (the bound only weighs round-off differences of rows, `LPSplitter`).
+    """
+    G, g = problem.problem.G, problem.problem.g
+    largest = 0.0
+    for i in range(G.shape[1]):
+        for sign in (1.0, -1.0):
+            status, x = maximise(sign * np.eye(G.shape[1])[i], G, g)
+            if status != OPTIMAL:
+                return float("inf")
+            largest = max(largest, abs(float(x[i])))
+    return 2.0 * largest + 1.0
+
+
 def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: FloatArray,
-                 progress: Callable[[str], None] | None = None,
+                 box: float, progress: Callable[[str], None] | None = None,
                  budget: _Budget | None = None) -> Table:
     """Return the table of one block problem: its distinct laws and search tree.
 
     With every region's vertices the regions are carried as point sets (`split_points`);
     when any region has none (above 6 reduced parameters, or where qhull failed) as
-    polytopes classified by LPs (`LPSplitter`).
+    polytopes classified by LPs (`LPSplitter`), ``box`` bounding every ``|theta_i|``.
     """
     # Distinct laws numbered in the order of their keys (not of the regions).
     by_key: dict[tuple[float, ...], FloatArray] = {}
@@ -271,7 +290,7 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: Float
                     progress("  tree: point sets past their limit; growing it again by LPs")
         return _grow(P, [PolytopePiece.of(labels[i], region, len(P))
                          for i, region in enumerate(regions)],
-                     LPSplitter(P).split, unique, False, progress, max_inner)
+                     LPSplitter(P, box).split, unique, False, progress, max_inner)
     except _OverBudgetError as over:
         assert budget is not None
         bound = budget.spent + budget.tables(len(unique) * unique[0].size, over.inner)

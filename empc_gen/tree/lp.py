@@ -88,8 +88,9 @@ class LPSplitter:
     sharpen the bounds of the planes after it.
     """
 
-    def __init__(self, P: FloatArray) -> None:
+    def __init__(self, P: FloatArray, bound: float) -> None:
         self.P = P
+        self.bound = bound  # at least every |x_i| of every piece (`_row_bounds`)
         self.A = P[:, :-1]
         self.b = P[:, -1]
         self.tol = side_band(self.b)
@@ -113,16 +114,58 @@ class LPSplitter:
         L[i] |= s < -self.tol
         R[i] |= s > self.tol
 
+    def _row_bounds(self, piece: PolytopePiece, p: int, sign: float) -> bool:
+        """Whether a row of the piece proves it stays within plane p's band on that side.
+
+        A row ``r x <= c_r`` (unit r) along ``u = sign a / |a|`` bounds ``u x <= c_r +
+        |u - r|_1 max_i |x_i|`` over the piece, the last factor at most ``bound`` (the
+        problem's box): most LPs of a node ask about a plane that is a facet of the
+        piece's own region, and are answered so without one.
+        """
+        norms = np.linalg.norm(piece.A, axis=1)
+        u = sign * self.A[p] / self.norms[p]
+        gap = np.abs(piece.A / norms[:, None] - u).sum(axis=1)
+        near = gap < 1e-9
+        if not np.any(near):
+            return False
+        level = (sign * self.b[p] + self.tol[p]) / self.norms[p]
+        spread = (gap[near] * self.bound if np.isfinite(self.bound)
+                  else np.where(gap[near] > 0.0, np.inf, 0.0))
+        return bool(np.min(piece.c[near] / norms[near] + spread) <= level)
+
     def _reaches(self, piece: PolytopePiece, p: int,
                  right: bool) -> tuple[bool, FloatArray | None]:
-        """Decide by an LP whether the piece reaches that side of plane p (the LP optimum)."""
+        """Decide whether the piece reaches that side of plane p (and a point there).
+
+        No: a row of the piece proves it (`_row_bounds`), or the LP's maximum stays in
+        the band (polished to a vertex, `maximise`). Yes: the LP's answer, witnessed by a
+        point of the piece past the band, which needs no polish.
+        """
         known_not = piece.no_right if right else piece.no_left
         if known_not[p]:
             return False, None
         a, b = self.A[p], self.b[p]
         sign = 1.0 if right else -1.0
-        status, x = maximise(sign * a, piece.A, piece.c)
-        if status == OPTIMAL and sign * (x @ a - b) > self.tol[p]:
+        tol = self.tol[p]
+        if self._row_bounds(piece, p, sign):
+            known_not[p] = True
+            return False, None
+
+        def witness(x: FloatArray) -> FloatArray | None:
+            """Return a point of the piece past the band, or None.
+
+            The LP optimum, or where it misses the piece by rounding, the point on its way
+            to the centre that the ball makes one.
+            """
+            point = x
+            excess = float(np.max((piece.A @ x - piece.c) / np.linalg.norm(piece.A, axis=1)))
+            if excess > 0.0 and piece.radius > 0.0:
+                point = piece.center + piece.radius / (piece.radius + excess) * (x - piece.center)
+            inside = bool(np.all(piece.A @ point <= piece.c))
+            return point if inside and sign * (point @ a - b) > tol else None
+
+        status, x = maximise(sign * a, piece.A, piece.c, witness=witness)
+        if status == OPTIMAL and sign * (x @ a - b) > tol:
             return True, x
         if status == UNBOUNDED:  # not for a region of the bounded domain; keep it
             return True, None
