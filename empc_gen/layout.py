@@ -2,9 +2,10 @@
 
 `layout` is a pure function of a `SearchTree`: it numbers the inner nodes of every table
 in one array, encodes a child as an inner node's index or a flagged leaf law (the
-smallest C type that holds both), and shares one reduction/lift map between blocks that
-have equal ones (the paper's axes). `empc_gen.fixed.plan` quantises these tables and
-`empc_gen.emit` writes them.
+smallest C type that holds both), numbers the planes globally or, where that takes a
+byte per node fewer, per table (`BYTE_PLANES`), and shares one reduction/lift map
+between blocks that have equal ones (the paper's axes). `empc_gen.fixed.plan` quantises
+these tables and `empc_gen.emit` writes them.
 
 `table_bytes` is the one model of what the tables take: `node_bytes` and `law_bytes`
 give the tree's and the laws' shares, which tree growth also uses for its flash budget
@@ -13,7 +14,7 @@ give the tree's and the laws' shares, which tree growth also uses for its flash 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -29,7 +30,8 @@ class Layout:
     """The flattened tables of a tree, as the C code sees them.
 
     Only inner nodes are stored: a child reference is an inner node's index or, flagged,
-    the law of a leaf, so leaves cost no storage of their own.
+    the law of a leaf, so leaves cost no storage of their own. ``node_plane`` indexes
+    ``planes`` from the block's ``block_plane`` entry, or from 0 where that list is empty.
     """
 
     node_plane: list[int]
@@ -48,11 +50,15 @@ class Layout:
     ref_bytes: int
     plane_type: str
     plane_bytes: int
+    block_plane: list[int] = field(default_factory=list)
 
     @property
     def n_inner(self) -> int:
         """Number of stored (inner) nodes."""
         return len(self.node_plane)
+
+
+BYTE_PLANES = 256  # the planes one byte indexes
 
 
 def _ref_encoding(n_inner: int, n_laws: int) -> tuple[str, int]:
@@ -80,14 +86,19 @@ def layout(tree: SearchTree) -> Layout:
     n_inner = sum(int(np.sum(t.node_plane >= 0)) for t in tree.tables)
     n_laws = sum(len(t.laws) for t in tree.tables)
     ref_type, ref_bytes = _ref_encoding(n_inner, n_laws)
+    # One byte per node indexes the planes of one table where it cannot index them all.
+    per_table = sum(len(t.planes) for t in tree.tables) > BYTE_PLANES >= max(
+        len(t.planes) for t in tree.tables)
     planes: list[list[float]] = []
     laws: list[list[list[float]]] = []
     node_plane: list[int] = []
     node_left: list[int] = []
     node_right: list[int] = []
     roots: list[int] = []
+    table_plane: list[int] = []
     for table in tree.tables:
         base_plane, base_law = len(planes), len(laws)
+        table_plane.append(base_plane)
         inner = np.flatnonzero(table.node_plane >= 0)
         index = {int(node): len(node_plane) + i for i, node in enumerate(inner)}
 
@@ -99,7 +110,7 @@ def layout(tree: SearchTree) -> Layout:
 
         roots.append(ref(0))
         for node in inner:
-            node_plane.append(int(table.node_plane[node]) + base_plane)
+            node_plane.append(int(table.node_plane[node]) + (0 if per_table else base_plane))
             node_left.append(ref(int(table.node_next[node])))
             node_right.append(ref(int(table.node_next[node]) + 1))
         planes.extend(table.planes.tolist())
@@ -108,7 +119,8 @@ def layout(tree: SearchTree) -> Layout:
         node_plane, node_left, node_right = [0], [roots[0]], [roots[0]]
     if not planes:
         planes = [[0.0] * (n_rho + 1)]
-    plane_type, plane_bytes = ("uint8_t", 1) if len(planes) <= 256 else ("int16_t", 2)
+    plane_type, plane_bytes = (("uint8_t", 1) if per_table or len(planes) <= BYTE_PLANES
+                               else ("int16_t", 2))
     # Blocks with equal reduction and lift matrices (the paper's axes) share one map.
     maps: list[tuple[Any, Any]] = []
     block_map = []
@@ -125,7 +137,8 @@ def layout(tree: SearchTree) -> Layout:
                   block_map=block_map, maps=maps, n_rho=n_rho, n_block_theta=n_block_theta,
                   n_block_out=n_block_out, depth=max(t.depth for t in tree.tables),
                   ref_type=ref_type, ref_bytes=ref_bytes, plane_type=plane_type,
-                  plane_bytes=plane_bytes)
+                  plane_bytes=plane_bytes,
+                  block_plane=[table_plane[b.table] for b in tree.blocks] if per_table else [])
 
 
 SPARSE_MAP_SHARE = 0.5
@@ -171,7 +184,8 @@ def table_bytes(tree: SearchTree, lay: Layout, real: str) -> TableBytes:
         nodes=node_bytes(lay.n_inner, lay.plane_bytes, lay.ref_bytes),
         planes=len(lay.planes) * (lay.n_rho + 1) * store,
         laws=law_bytes(len(lay.laws) * lay.n_block_out * (lay.n_rho + 1), real),
-        block_maps=(n_blocks * (lay.ref_bytes + 1 + lay.n_block_theta + lay.n_block_out)
+        block_maps=(n_blocks * (lay.ref_bytes + 1 + lay.n_block_theta + lay.n_block_out
+                                + 2 * bool(lay.block_plane))
                     + len(lay.maps) * (lay.n_rho + lay.n_block_out) * lay.n_block_theta
                     * store),
         accel_bounds=4 * store,

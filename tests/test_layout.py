@@ -19,8 +19,8 @@ CATEGORIES = {
     "theta_box": ("theta_lb", "theta_ub"), "domain_rows": ("domain",),
     "nodes": ("node_plane", "node_left", "node_right"), "planes": ("planes",),
     "laws": ("laws",),
-    "block_maps": ("block_root", "block_theta", "block_out", "block_map", "map_reduce",
-                   "map_lift"),
+    "block_maps": ("block_root", "block_theta", "block_out", "block_map", "block_plane",
+                   "map_reduce", "map_lift"),
     "accel_bounds": ("accel_lo", "accel_hi"),
     "fixed_point": ("theta_anchor", "out_q", "cordic_atan"),
 }
@@ -97,3 +97,50 @@ def test_blocks_with_other_weights_have_maps_of_their_own() -> None:
     spec = variant(**VARIANT_SPECS["n5_m2"])
     lay = layout(build_tree(solved(spec), spec))
     assert lay.block_map == [0, 1] and len(lay.maps) == 2
+
+
+def test_planes_are_numbered_per_table_where_one_byte_cannot_number_them_all(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two tables whose planes a byte indexes one at a time but not together (the byte's
+    reach lowered here to the larger table's count) are numbered per table: node_plane counts from
+    each block's block_plane. The walk on those arrays reaches each table's leaf law, the
+    model's bytes are the compiler's, and the compiled solve equals the tree's."""
+    from empc_gen import layout as layout_module
+    from empc_gen.build import load
+
+    spec = variant(Q=[1.0, 2.0])                      # the paper's, two distinct axes
+    tree = build_tree(solved(spec), spec)
+    counts = [len(t.planes) for t in tree.tables]
+    assert len(counts) == 2 and max(counts) <= 256
+    global_lay = layout(tree)
+    assert global_lay.block_plane == []
+    monkeypatch.setattr(layout_module, "BYTE_PLANES", max(counts))
+    lay = layout(tree)
+    assert lay.plane_type == "uint8_t" and lay.block_plane == [0, counts[0]]
+    assert max(lay.node_plane) < max(counts) and lay.planes == global_lay.planes
+    rng = np.random.default_rng(2)
+    law_base = np.cumsum([0] + [len(t.laws) for t in tree.tables])
+    for index, block in enumerate(tree.blocks):
+        table = tree.tables[block.table]
+        for _ in range(500):
+            rho = rng.normal(size=table.n_rho) * 50
+            ref = lay.block_root[index]
+            while not (ref & 0x80 if lay.ref_type == "uint8_t" else ref < 0):
+                plane = np.array(lay.planes[lay.block_plane[index] + lay.node_plane[ref]])
+                ref = (lay.node_right[ref] if plane[:-1] @ rho > plane[-1]
+                       else lay.node_left[ref])
+            law = ref & 0x7F if lay.ref_type == "uint8_t" else -1 - ref
+            assert law == law_base[block.table] + table.leaf(rho)
+    out = write_directory(render_files(tree, spec), tmp_path / "c")
+    sizes = member_sizes(out)
+    model = table_bytes(tree, lay, spec.codegen.real)
+    assert sizes["block_plane"] == 2 * len(tree.blocks)
+    assert sizes["node_plane"] == lay.n_inner and model.total == sum(sizes.values())
+    controller = load(out)
+    from empc_gen.verify import uniform_thetas
+
+    for theta in uniform_thetas(solved(spec).mpqp, 200, rng):
+        status, z = controller.solve(theta)
+        expected_status, expected = tree.evaluate(theta)
+        assert status == expected_status
+        np.testing.assert_allclose(z, expected[:len(z)], rtol=1e-5, atol=1e-4)
