@@ -10,9 +10,9 @@ import pytest
 
 from conftest import case, member_sizes, solved, variant
 from empc_gen.emit import render_files
-from empc_gen.layout import _leaf_ref, _ref_encoding, layout, table_bytes
+from empc_gen.layout import Layout, _leaf_ref, _ref_encoding, layout, table_bytes
 from empc_gen.outdir import write_directory
-from empc_gen.tree import build_tree
+from empc_gen.tree import SearchTree, build_tree
 
 # report.json's table_bytes categories and the members of <name>_tables_t behind them
 CATEGORIES = {
@@ -68,6 +68,24 @@ def test_child_references_encode_inner_nodes_and_leaf_laws() -> None:
     assert _leaf_ref(5, "uint8_t") == 0x85 and _leaf_ref(5, "int16_t") == -6
 
 
+def _walk_every_block(tree: SearchTree, lay: Layout, rng: np.random.Generator,
+                      count: int) -> None:
+    """The C's walk re-done on the arrays reaches each table's leaf law at random rho."""
+    law_base = np.cumsum([0] + [len(t.laws) for t in tree.tables])
+    for index, block in enumerate(tree.blocks):
+        table = tree.tables[block.table]
+        first = lay.block_plane[index] if lay.block_plane else 0
+        for _ in range(count):
+            rho = rng.normal(size=table.n_rho) * 50
+            ref = lay.block_root[index]
+            while not (ref & 0x80 if lay.ref_type == "uint8_t" else ref < 0):
+                plane = np.array(lay.planes[first + lay.node_plane[ref]])
+                ref = (lay.node_right[ref] if plane[:-1] @ rho > plane[-1]
+                       else lay.node_left[ref])
+            law = ref & 0x7F if lay.ref_type == "uint8_t" else -1 - ref
+            assert law == law_base[block.table] + table.leaf(rho)
+
+
 @pytest.mark.parametrize("outputs", ["full", case("first_move", fast=False)])
 def test_the_layouts_arrays_walk_as_the_tree(outputs: str) -> None:
     """The C's walk re-done on the flattened arrays (global node and plane indices, flagged
@@ -75,19 +93,7 @@ def test_the_layouts_arrays_walk_as_the_tree(outputs: str) -> None:
     spec = variant(codegen={"outputs": outputs}, degree=5, check_points=8)
     tree = build_tree(solved(spec), spec)
     lay = layout(tree)
-    rng = np.random.default_rng(1)
-    law_base = np.cumsum([0] + [len(t.laws) for t in tree.tables])
-    for index, block in enumerate(tree.blocks):
-        table = tree.tables[block.table]
-        for _ in range(1000):
-            rho = rng.normal(size=table.n_rho) * 50
-            ref = lay.block_root[index]
-            while not (ref & 0x80 if lay.ref_type == "uint8_t" else ref < 0):
-                plane = np.array(lay.planes[lay.node_plane[ref]])
-                ref = (lay.node_right[ref] if plane[:-1] @ rho > plane[-1]
-                       else lay.node_left[ref])
-            law = ref & 0x7F if lay.ref_type == "uint8_t" else -1 - ref
-            assert law == law_base[block.table] + table.leaf(rho)
+    _walk_every_block(tree, lay, np.random.default_rng(1), 1000)
     assert lay.block_map == [0, 0] and len(lay.maps) == 1   # the paper's axes share a map
 
 
@@ -119,18 +125,7 @@ def test_planes_are_numbered_per_table_where_one_byte_cannot_number_them_all(
     assert lay.plane_type == "uint8_t" and lay.block_plane == [0, counts[0]]
     assert max(lay.node_plane) < max(counts) and lay.planes == global_lay.planes
     rng = np.random.default_rng(2)
-    law_base = np.cumsum([0] + [len(t.laws) for t in tree.tables])
-    for index, block in enumerate(tree.blocks):
-        table = tree.tables[block.table]
-        for _ in range(500):
-            rho = rng.normal(size=table.n_rho) * 50
-            ref = lay.block_root[index]
-            while not (ref & 0x80 if lay.ref_type == "uint8_t" else ref < 0):
-                plane = np.array(lay.planes[lay.block_plane[index] + lay.node_plane[ref]])
-                ref = (lay.node_right[ref] if plane[:-1] @ rho > plane[-1]
-                       else lay.node_left[ref])
-            law = ref & 0x7F if lay.ref_type == "uint8_t" else -1 - ref
-            assert law == law_base[block.table] + table.leaf(rho)
+    _walk_every_block(tree, lay, rng, 500)
     out = write_directory(render_files(tree, spec), tmp_path / "c")
     sizes = member_sizes(out)
     model = table_bytes(tree, lay, spec.codegen.real)
