@@ -20,10 +20,13 @@ Then cases nothing was tuned on (`untuned`): other speed limits, the +15 % mass,
 eight in the room.
 
 colAv gets the same volume and maxSpeed as the app, on the setpoint every tick as the
-stabilizer applies it. Printed per flight: the largest distance outside the volume (mm),
-the peak |v| per axis, the RMS distance to the reference clipped to the volume (mm), the
-app's failures and refused writes. Writes the "crazyflie_limits" section of
-build/bench/results.json and the generated block of docs/limits.md.
+stabilizer applies it. The build's cost is printed first: its time, regions, tables,
+the step's worst case, the image and the glue's own share of a position tick (Cortex-M4F,
+emulated, `sil.glue_instructions` on bench/crazyflie.py's ticks). Printed per flight: the
+largest distance outside the volume (mm), the peak |v| per axis, the RMS distance to the
+reference clipped to the volume (mm), the app's failures and refused writes. Writes the
+"crazyflie_limits" section of build/bench/results.json and the generated block of
+docs/limits.md.
 
 Usage: python bench/crazyflie_limits.py   (skipped without the firmware or RotorPy)
 """
@@ -155,13 +158,17 @@ def main() -> None:
         limited, cost = build(LIMITED, work, firmware)
         plain, _ = build(PLAIN, work, firmware)
         if shutil.which("arm-none-eabi-gcc"):
-            from crazyflie import image_sizes  # bench/crazyflie.py
+            from crazyflie import glue_inputs, image_sizes  # bench/crazyflie.py
 
             cost["image"] = image_sizes(firmware, work / LIMITED.stem, work)["added"]
+            glue = sil.glue_instructions(work / LIMITED.stem, firmware, work / "glue",
+                                         glue_inputs())
+            cost["glue_instructions"] = glue.glue  # its own share, on the eight's ticks
         print(f"examples/crazyflie_limits.toml: build {cost['build_s']:.1f} s, regions per "
               f"block {cost['regions_per_block']}, tables {cost['table_bytes']} B, Cortex-M4F "
               f"step {cost['step_instructions']} instructions (worst case), image "
-              f"{cost.get('image')}", flush=True)
+              f"{cost.get('image')}, glue {cost.get('glue_instructions')} instructions",
+              flush=True)
         rows = []
         for name, plan, bounds, writes in scenarios():
             flights = {"app": sil.fly(limited, "empc", plan, limit_writes=((0.0, bounds), *writes)),
@@ -211,7 +218,11 @@ def write_doc(rows: list[dict[str, Any]], cost: dict[str, Any]) -> None:
              f"tables {cost['table_bytes']} B, worst-case `step` "
              f"{cost['step_instructions']} Cortex-M4F instructions"
              + (f", image +{image['flash_bytes']} B flash and +{image['ram_bytes']} B RAM "
-                f"over the firmware's out-of-tree example" if image else "") + ".", "",
+                f"over the firmware's out-of-tree example" if image else "")
+             + (f"; the glue's own share of a position tick {cost['glue_instructions']} "
+                f"instructions (`sil.glue_instructions` on the figure-eight's ticks), so glue "
+                f"and step take at most {cost['glue_instructions'] + cost['step_instructions']}"
+                if cost.get("glue_instructions") is not None else "") + ".", "",
              "| scenario | controller | outside (mm) | peak \\|v\\| x, y, z (m/s) | RMS to the "
              "clipped reference (mm) | failures | refused writes |",
              "|---|---|---:|---|---:|---:|---:|"]
