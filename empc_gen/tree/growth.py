@@ -169,12 +169,12 @@ def build_tree(solution: Solution, spec: Spec, *,
     built: list[Table] = []
     if side_by_side:
         built = map_jobs([functools.partial(_build_table, p.regions, laws, lo[rows], hi[rows],
-                                            _box(p))
+                                            (p.problem.G, p.problem.g))
                           for p, (_, _, rows, laws, _) in zip(problems, first, strict=True)])
     else:
         for problem, (_, _, rows, laws, _) in zip(problems, first, strict=True):
-            built.append(_build_table(problem.regions, laws, lo[rows], hi[rows], _box(problem),
-                                      progress, budget))
+            built.append(_build_table(problem.regions, laws, lo[rows], hi[rows],
+                                      (problem.problem.G, problem.problem.g), progress, budget))
             if budget is not None:
                 budget = dataclasses.replace(budget, spent=budget.spent + budget.tables(
                     built[-1].laws.size, int(np.sum(built[-1].node_plane >= 0))))
@@ -217,13 +217,12 @@ def _relabel_saturated(laws: list[int], unique: list[FloatArray], vertices: list
     return out
 
 
-def _box(problem: Any) -> float:
+def _largest_coordinate(G: FloatArray, g: FloatArray) -> float:
     """Return a bound on every ``|rho_i|`` of a block problem's domain ``G rho <= g``.
 
     Its regions lie in the domain; one LP per coordinate and side, with a margin far above
     their rounding (the bound only weighs round-off differences of rows, `LPSplitter`).
     """
-    G, g = problem.problem.G, problem.problem.g
     largest = 0.0
     for i in range(G.shape[1]):
         for sign in (1.0, -1.0):
@@ -235,13 +234,14 @@ def _box(problem: Any) -> float:
 
 
 def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: FloatArray,
-                 box: float, progress: Callable[[str], None] | None = None,
+                 domain: tuple[FloatArray, FloatArray],
+                 progress: Callable[[str], None] | None = None,
                  budget: _Budget | None = None) -> Table:
     """Return the table of one block problem: its distinct laws and search tree.
 
     With every region's vertices the regions are carried as point sets (`split_points`);
     when any region has none (above 6 reduced parameters, or where qhull failed) as
-    polytopes classified by LPs (`LPSplitter`), ``box`` bounding every ``|theta_i|``.
+    polytopes classified by LPs (`LPSplitter`) within the problem's ``domain`` (G, g).
     """
     # Distinct laws numbered in the order of their keys (not of the regions).
     by_key: dict[tuple[float, ...], FloatArray] = {}
@@ -290,7 +290,8 @@ def _build_table(regions: Any, laws: list[FloatArray], lo: FloatArray, hi: Float
                     progress("  tree: point sets past their limit; growing it again by LPs")
         return _grow(P, [PolytopePiece.of(labels[i], region, len(P))
                          for i, region in enumerate(regions)],
-                     LPSplitter(P, box).split, unique, False, progress, max_inner)
+                     LPSplitter(P, _largest_coordinate(*domain)).split, unique, False,
+                     progress, max_inner)
     except _OverBudgetError as over:
         assert budget is not None
         bound = budget.spent + budget.tables(len(unique) * unique[0].size, over.inner)

@@ -118,9 +118,9 @@ class LPSplitter:
         """Whether a row of the piece proves it stays within plane p's band on that side.
 
         A row ``r x <= c_r`` (unit r) along ``u = sign a / |a|`` bounds ``u x <= c_r +
-        |u - r|_1 max_i |x_i|`` over the piece, the last factor at most ``bound`` (the
-        problem's box): most LPs of a node ask about a plane that is a facet of the
-        piece's own region, and are answered so without one.
+        |u - r|_1 max_i |x_i|`` over the piece, the last factor at most ``bound`` (over
+        the problem's domain): most LPs of a node ask about a plane that is a facet of
+        the piece's own region, and are answered so without one.
         """
         norms = np.linalg.norm(piece.A, axis=1)
         u = sign * self.A[p] / self.norms[p]
