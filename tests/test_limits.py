@@ -127,8 +127,8 @@ def test_half_a_volume_and_fixed_point_are_refused() -> None:
 def test_rows_bound_the_bezier_derivative_and_positions(small_spec: Spec) -> None:
     """Each speed row is a control point of x' (checked against a finite difference of
     the Bernstein curve), each volume row a control point of x, and the guard row g1 the
-    point lam_1 = x + (T/n) x' moves to first: g(0) + (T/n) g'(0), g' by finite
-    differences; the slack enters once."""
+    second point of g = x + (T/n) x', the curve lam_1 follows: g(0) + (T/n) g'(0), from
+    the curve fitted in the monomial basis; the slack enters once."""
     spec, mpqp, at = small_spec, formulate(small_spec), layout(small_spec)
     n, T = spec.mpc.degree, spec.mpc.horizon_s
     rng = np.random.default_rng(1)
