@@ -46,7 +46,7 @@ from empc_gen.coverage import facet_holes, uncovered_points
 from empc_gen.errors import RegionLimitError, SolverError, SolverInternalError
 from empc_gen.formulate import MPQP
 from empc_gen.oracle import ClarabelQP
-from empc_gen.parallel import PARALLEL_MIN_PARAMETERS, map_jobs, workers
+from empc_gen.parallel import map_jobs, side_by_side
 from empc_gen.polytope import (
     chebyshev_ball,
     count_programs,
@@ -684,17 +684,16 @@ def solve(mpqp: MPQP, *, separate: bool = True, reduce: bool = True,
     start = time.monotonic()
     structure = decompose(mpqp, separate=separate, reduce=reduce)
     problems = structure.problems
-    side_by_side = (len(problems) > 1 and workers() > 1
-                    and max(p.n_theta for p in problems) >= PARALLEL_MIN_PARAMETERS)
+    parallel = side_by_side([p.n_theta for p in problems])
     for index, problem in enumerate(problems):
         if progress:
             progress(f"problem {index + 1}/{len(problems)}: {problem.n_z} variables, "
                      f"{problem.n_theta} parameters, {problem.A.shape[0]} constraints, used by "
                      f"{sum(b.problem == index for b in structure.blocks)} block(s)"
-                     + (", solved side by side with the others" if side_by_side else ""))
+                     + (", solved side by side with the others" if parallel else ""))
     solutions = map_jobs([functools.partial(solve_problem, problem, tolerance=tolerance,
-                                            progress=None if side_by_side else progress,
+                                            progress=None if parallel else progress,
                                             certify=certify, max_regions=max_regions)
-                          for problem in problems], worth_it=side_by_side)
+                          for problem in problems], worth_it=parallel)
     return Solution(mpqp=mpqp, structure=structure, solutions=tuple(solutions),
                     seconds=time.monotonic() - start)

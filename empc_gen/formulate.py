@@ -507,11 +507,12 @@ def _motion_rows(spec: Spec, at: Layout, rows: _Rows) -> None:
     if limits is None:
         return
     axes = AXIS_NAMES[:at.n_axes]
+    bounded = {kind: motion_point_rows(spec, kind) for kind in limits.kinds}  # every axis
     for axis in range(at.n_axes):
         for k, kind in enumerate(limits.kinds):
             slack = at.n_lambda + axis * len(limits.kinds) + k
             symbol = {LimitKind.VOLUME: axes[axis], LimitKind.SPEED: "v" + axes[axis]}[kind]
-            points, point_labels = motion_point_rows(spec, kind)
+            points, point_labels = bounded[kind]
             for upper in (True, False):
                 sign = 1.0 if upper else -1.0
                 side = "max" if upper else "min"

@@ -40,6 +40,16 @@ def workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def side_by_side(n_thetas: Sequence[int]) -> bool:
+    """Return whether problems of these reduced parameter counts run side by side.
+
+    More than one problem, more than one process, and one of them large enough
+    (`PARALLEL_MIN_PARAMETERS`) that forking saves more than it costs.
+    """
+    return (len(n_thetas) > 1 and workers() > 1
+            and max(n_thetas) >= PARALLEL_MIN_PARAMETERS)
+
+
 def map_jobs(jobs: Sequence[Callable[[], T]], *, worth_it: bool = True) -> list[T]:
     """Return ``[job() for job in jobs]``, run on up to `workers` processes.
 

@@ -46,7 +46,7 @@ def test_distinct_problems_side_by_side_solve_as_alone(monkeypatch: pytest.Monke
     from empc_gen.pipeline import solve_spec
 
     spec = cf_speed_spec()
-    monkeypatch.setattr(explicit, "PARALLEL_MIN_PARAMETERS", 0)
+    monkeypatch.setattr(parallel, "PARALLEL_MIN_PARAMETERS", 0)
     monkeypatch.setenv("EMPC_GEN_WORKERS", "1")
     alone = solve_spec(spec)
     monkeypatch.setenv("EMPC_GEN_WORKERS", "2")

@@ -466,7 +466,7 @@ def test_the_lp_path_answers_from_a_facet_row_and_from_a_witness(
     c = np.ones(4)
     P = np.array([[1.0, 1e-13, 1.0], [1.0, 0.0, 0.5]])
     splitter = LPSplitter(P, bound=10.0)
-    piece = PolytopePiece(label=0, A=A, c=c, center=np.zeros(2), radius=1.0,
+    piece = PolytopePiece(label=0, A=A, c=c, norms=np.ones(4), center=np.zeros(2), radius=1.0,
                           points=np.zeros((0, 2)), no_left=np.zeros(2, dtype=bool),
                           no_right=np.zeros(2, dtype=bool))
     real = lp.maximise

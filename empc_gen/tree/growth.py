@@ -29,7 +29,7 @@ from empc_gen.bezier import FloatArray
 from empc_gen.errors import BuildError, TreeError
 from empc_gen.formulate import first_move_rows, layout
 from empc_gen.layout import law_bytes, node_bytes
-from empc_gen.parallel import PARALLEL_MIN_PARAMETERS, map_jobs, workers
+from empc_gen.parallel import map_jobs, side_by_side
 from empc_gen.polytope import OPTIMAL, maximise
 from empc_gen.region import DOMAIN, KEY_DIGITS, law_key
 from empc_gen.solution import Solution
@@ -157,17 +157,18 @@ def build_tree(solution: Solution, spec: Spec, *,
         lo[n_slack:], hi[n_slack:] = accel_lo, accel_hi
         lo[:n_slack] = 0.0        # slacks: clamped at 0 (C and Python alike)
     found = list(_block_laws(solution, spec))
-    first = [next(f for f in found if f[1] == index) for index in range(1 + max(
-        f[1] for f in found))]               # the block that first uses each table
+    first: list[Any] = []                    # the block that first uses each table
+    for f in found:                          # (tables are numbered as they first appear)
+        if f[1] == len(first):
+            first.append(f)
     problems = [solution.solutions[block.problem] for block, *_ in first]
     # Tables are independent: side by side (`empc_gen.parallel`) unless a budget is
     # spent table after table, or they are small.
-    side_by_side = budget is None and max(p.problem.n_theta for p in problems) >= \
-        PARALLEL_MIN_PARAMETERS and len(first) > 1 and workers() > 1
-    if progress and side_by_side:
+    parallel = budget is None and side_by_side([p.problem.n_theta for p in problems])
+    if progress and parallel:
         progress(f"growing the {len(first)} tables side by side")
     built: list[Table] = []
-    if side_by_side:
+    if parallel:
         built = map_jobs([functools.partial(_build_table, p.regions, laws, lo[rows], hi[rows],
                                             (p.problem.G, p.problem.g))
                           for p, (_, _, rows, laws, _) in zip(problems, first, strict=True)])

@@ -27,7 +27,8 @@ class PolytopePiece:
 
     ``center`` and ``radius`` are a ball inside it (the Chebyshev centre and its distance
     to the nearest row, recomputed: the LP's radius holds only to its tolerance);
-    ``points`` are further points of it (LP optima found on the way); ``no_left[p]`` /
+    ``norms`` are the lengths of its rows; ``points`` are further points of it (LP optima
+    found on the way); ``no_left[p]`` /
     ``no_right[p]`` record that an LP proved it does not reach that side of plane p
     (true for every piece cut from it as well).
     """
@@ -35,6 +36,7 @@ class PolytopePiece:
     label: int
     A: FloatArray
     c: FloatArray
+    norms: FloatArray
     center: FloatArray
     radius: float
     points: FloatArray
@@ -46,7 +48,9 @@ class PolytopePiece:
         """Return a region's piece at the root: its rows, its ball, nothing proved yet."""
         n = region.E.shape[1]
         A, c, center = np.asarray(region.E), np.asarray(region.e), np.asarray(region.center)
-        return cls(label=label, A=A, c=c, center=center, radius=_inradius(A, c, center),
+        norms = np.linalg.norm(A, axis=1)
+        return cls(label=label, A=A, c=c, norms=norms, center=center,
+                   radius=_inradius(A, c, norms, center),
                    points=np.zeros((0, n)), no_left=np.zeros(n_planes, dtype=bool),
                    no_right=np.zeros(n_planes, dtype=bool))
 
@@ -55,21 +59,25 @@ class PolytopePiece:
         sign = 1.0 if keep_left else -1.0
         A = np.vstack([self.A, sign * a])
         c = np.append(self.c, sign * b)
+        norms = np.linalg.norm(A, axis=1)
         inside = sign * (self.points @ a - b) <= 0.0
         ball = chebyshev_ball(A, c)
         if ball is not None:
-            center, radius = ball.center, _inradius(A, c, ball.center)
+            center, radius = ball.center, _inradius(A, c, norms, ball.center)
         else:  # thinner than the ball LP resolves: a known point of it, radius 0
             known = np.vstack([self.points, self.center - sign * self.radius * a])
             center, radius = known[int(np.argmin(sign * (known @ a - b)))], 0.0
-        return PolytopePiece(label=self.label, A=A, c=c, center=np.asarray(center), radius=radius,
-                      points=self.points[inside], no_left=self.no_left.copy(),
-                      no_right=self.no_right.copy())
+        return PolytopePiece(label=self.label, A=A, c=c, norms=norms, center=np.asarray(center),
+                             radius=radius, points=self.points[inside],
+                             no_left=self.no_left.copy(), no_right=self.no_right.copy())
 
 
-def _inradius(A: FloatArray, c: FloatArray, center: FloatArray) -> float:
-    """Return the radius of the largest ball about center inside ``A x <= c`` (0 if none)."""
-    return max(0.0, float(((c - A @ center) / np.linalg.norm(A, axis=1)).min()))
+def _inradius(A: FloatArray, c: FloatArray, norms: FloatArray, center: FloatArray) -> float:
+    """Return the radius of the largest ball about center inside ``A x <= c`` (0 if none).
+
+    ``norms`` are the lengths of A's rows.
+    """
+    return max(0.0, float(((c - A @ center) / norms).min()))
 
 
 class LPSplitter:
@@ -122,7 +130,7 @@ class LPSplitter:
         the problem's domain): most LPs of a node ask about a plane that is a facet of
         the piece's own region, and are answered so without one.
         """
-        norms = np.linalg.norm(piece.A, axis=1)
+        norms = piece.norms
         u = sign * self.A[p] / self.norms[p]
         gap = np.abs(piece.A / norms[:, None] - u).sum(axis=1)
         near = gap < 1e-9
@@ -158,7 +166,7 @@ class LPSplitter:
             to the centre that the ball makes one.
             """
             point = x
-            excess = float(np.max((piece.A @ x - piece.c) / np.linalg.norm(piece.A, axis=1)))
+            excess = float(np.max((piece.A @ x - piece.c) / piece.norms))
             if excess > 0.0 and piece.radius > 0.0:
                 point = piece.center + piece.radius / (piece.radius + excess) * (x - piece.center)
             inside = bool(np.all(piece.A @ point <= piece.c))
